@@ -1,0 +1,94 @@
+"""SPEC metrics: tip error (case 1), reflected amplitude R and transmitted error (case 2), energy drift.
+
+All displacements in m, times in s. A *result* here is the dict stored in ``result.npz``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from cases.schema import Case
+
+
+def triangle_wave_tip(case: Case, t: np.ndarray) -> np.ndarray:
+    """Exact d'Alembert tip displacement (m) of the released pre-strained fixed-free bar.
+
+    Triangle wave between +u0 and -u0 with period 4L/c: u(L, t) = u0 (1 - 4 s) for the phase
+    s = (t mod T) / T in [0, 1/2], and u0 (4 s - 3) for s in [1/2, 1].
+    """
+    c = math.sqrt(case.material.E / case.material.rho)
+    period = 4.0 * case.geometry.L / c
+    s = np.mod(np.asarray(t, dtype=float), period) / period
+    u0 = case.loading.u0
+    return u0 * np.where(s <= 0.5, 1.0 - 4.0 * s, 4.0 * s - 3.0)
+
+
+def tip_error(case: Case, t: np.ndarray, tip: np.ndarray, tip_ref: np.ndarray) -> dict[str, float]:
+    """max |u_c(L,t) - u_ref(L,t)| / u0 over the whole run and inside each SPEC window."""
+    u0 = abs(case.loading.u0) or 1.0
+    err = np.abs(np.asarray(tip) - np.asarray(tip_ref)) / u0
+    out = {"tip_error": float(err.max()) if err.size else math.nan}
+    hw = case.metrics.tip_window_half_width
+    for tc in case.metrics.tip_windows:
+        sel = np.abs(t - tc) <= hw
+        out[f"tip_error_{tc * 1e3:g}ms"] = float(err[sel].max()) if sel.any() else math.nan
+    return out
+
+
+def snapshot_at(result: dict, model: str, time: float) -> tuple[np.ndarray, np.ndarray]:
+    """Coordinates (m) and displacement (m) of subdomain ``model`` in the snapshot nearest ``time``."""
+    k = int(np.argmin(np.abs(np.asarray(result["snapshot_t"]) - time)))
+    return np.asarray(result[f"x_{model}"]), np.asarray(result[f"snap_{model}"])[k]
+
+
+def max_difference_on(
+    x: np.ndarray, u: np.ndarray, x_ref: np.ndarray, u_ref: np.ndarray, where: np.ndarray
+) -> float:
+    """max |u - u_ref| (m) over the nodes of ``x`` selected by ``where``, matched to ``x_ref`` by position."""
+    xs, us = x[where], u[where]
+    idx = np.searchsorted(x_ref, xs)
+    idx = np.clip(idx, 0, x_ref.size - 1)
+    left = np.clip(idx - 1, 0, x_ref.size - 1)
+    idx = np.where(np.abs(x_ref[left] - xs) < np.abs(x_ref[idx] - xs), left, idx)
+    if xs.size and np.max(np.abs(x_ref[idx] - xs)) > 1e-9 * max(1.0, abs(x_ref[-1])):
+        raise ValueError("metric needs the reference on the same grid as the coupled subdomain")
+    return float(np.max(np.abs(us - u_ref[idx]))) if xs.size else math.nan
+
+
+def wave_metrics(
+    case: Case, result: dict, pd_ref: dict, fe_ref: dict | None, zone: tuple[float, float]
+) -> dict[str, float]:
+    """Reflected amplitude R (PD nodes right of the coupling zone) and transmitted error (FE nodes left of it)."""
+    t_r = case.metrics.reflection_time or case.time.t_end
+    out: dict[str, float] = {}
+    if "x_pd" in result:
+        x, u = snapshot_at(result, "pd", t_r)
+        xr, ur = snapshot_at(pd_ref, "pd", t_r)
+        out["reflected_amplitude_R"] = max_difference_on(x, u, xr, ur, x > zone[1])
+        out["reflected_amplitude_R_percent"] = 100 * out["reflected_amplitude_R"] / main_amplitude(case)
+    if "x_fe" in result and fe_ref is not None:
+        x, u = snapshot_at(result, "fe", t_r)
+        xr, ur = snapshot_at(fe_ref, "fe", t_r)
+        out["transmitted_error"] = max_difference_on(x, u, xr, ur, x < zone[0])
+    out["metric_time"] = float(t_r)
+    return out
+
+
+def main_amplitude(case: Case) -> float:
+    """Peak-to-zero amplitude (m) of the driven end, |A1| + |c1| (1e-4 m in case 2)."""
+    d = case.loading.drive
+    return abs(d.amplitude) + abs(d.offset) if d is not None else abs(case.loading.u0)
+
+
+def energy_drift(energy: np.ndarray) -> dict[str, float]:
+    """Bounds of the total energy (J) relative to its initial value."""
+    e = np.asarray(energy, dtype=float)
+    if e.size == 0 or e[0] == 0:
+        return {}
+    return {
+        "energy_initial": float(e[0]),
+        "energy_max_relative_deviation": float(np.max(np.abs(e - e[0])) / abs(e[0])),
+        "energy_final_relative_change": float((e[-1] - e[0]) / abs(e[0])),
+    }

@@ -1,0 +1,80 @@
+"""Critical time step of explicit central differences for lumped-mass linear models."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+
+class UnstableTimeStepError(ValueError):
+    """The requested time step exceeds a solver's critical time step."""
+
+
+def max_frequency_squared(mass: np.ndarray, stiffness: sp.spmatrix, free: np.ndarray) -> float:
+    """Largest eigenvalue (1/s^2) of M^-1 K restricted to the free nodes.
+
+    ``mass`` is the lumped mass (kg) per node, ``stiffness`` the (possibly non-symmetric)
+    stiffness (N/m), ``free`` a boolean mask of nodes that move. For a symmetric K the
+    symmetrically scaled matrix M^-1/2 K M^-1/2 is used (exact, real spectrum); otherwise the
+    eigenvalue of largest modulus of M^-1 K is returned as its modulus.
+    """
+    idx = np.flatnonzero(free)
+    if idx.size == 0:
+        return 0.0
+    k = sp.csr_matrix(stiffness)[idx][:, idx]
+    s = 1.0 / np.sqrt(mass[idx])
+    scaled = sp.diags(s) @ k @ sp.diags(s)
+    n = idx.size
+    symmetric = abs(scaled - scaled.T).max() <= 1e-12 * abs(scaled).max() if n > 1 else True
+    if symmetric and n > 400:
+        bw = int(np.max(np.abs(scaled.tocoo().row - scaled.tocoo().col))) if scaled.nnz else 0
+        if bw <= 64:  # banded (1D chains): LAPACK banded eigen-solver, O(n bw^2)
+            import scipy.linalg as sla
+
+            band = np.zeros((bw + 1, n))
+            d = scaled.todia()
+            for off, row in zip(d.offsets, d.data):
+                if off >= 0:  # upper form: band[bw - off, j] = A[j - off, j]
+                    band[bw - off, off:] = row[off:]
+            top = sla.eig_banded(band, lower=False, eigvals_only=True, select="i", select_range=(n - 1, n - 1))
+            return float(abs(top[-1]))
+    if n <= 400:
+        dense = scaled.toarray()
+        vals = np.linalg.eigvalsh(dense) if symmetric else np.linalg.eigvals(dense)
+        return float(np.max(np.abs(vals)))
+    if symmetric:
+        val = spla.eigsh(scaled, k=1, which="LA", return_eigenvectors=False, tol=1e-10)
+    else:
+        val = spla.eigs(scaled, k=1, which="LM", return_eigenvectors=False, tol=1e-10)
+    return float(np.max(np.abs(val)))
+
+
+def critical_time_step(mass: np.ndarray, stiffness: sp.spmatrix, free: np.ndarray) -> float:
+    """Largest stable time step (s) of central differences: 2 / omega_max."""
+    lam = max_frequency_squared(mass, stiffness, free)
+    return math.inf if lam <= 0 else 2.0 / math.sqrt(lam)
+
+
+def gershgorin_time_step(mass: np.ndarray, stiffness: sp.spmatrix, free: np.ndarray) -> float:
+    """Conservative critical time step (s) from Gershgorin's bound on omega_max^2.
+
+    For the bond-based PD bar this is the SPEC bound sqrt(2 rho / sum_j c beta_j V_j / |xi_j|).
+    """
+    k = sp.csr_matrix(stiffness)
+    rowsum = np.asarray(abs(k).sum(axis=1)).ravel()
+    bound = np.max(rowsum[free] / mass[free]) if np.any(free) else 0.0
+    return math.inf if bound <= 0 else 2.0 / math.sqrt(bound)
+
+
+def check_time_step(dt: float, dt_critical: float, who: str) -> None:
+    """Raise :class:`UnstableTimeStepError` naming both numbers when ``dt > dt_critical``."""
+    if not dt > 0:
+        raise UnstableTimeStepError(f"{who}: time step dt = {dt!r} s is not positive")
+    if dt > dt_critical:
+        raise UnstableTimeStepError(
+            f"{who}: time step dt = {dt:.6g} s exceeds the critical time step "
+            f"dt_crit = {dt_critical:.6g} s of explicit central differences; choose dt <= {dt_critical:.6g} s"
+        )
