@@ -29,7 +29,7 @@ def _format_validation(err: ValidationError, source: str) -> str:
             parent = loc.rsplit(".", 1)[0] if "." in loc else "(top level)"
             msg = f"unknown key (not a field of section '{parent}')"
         value = e.get("input")
-        shown = "" if e["type"] in ("missing",) else f" = {value!r}"
+        shown = "" if e["type"] == "missing" or isinstance(value, dict) else f" = {value!r}"
         lines.append(f"  {loc}{shown}: {msg}")
     return "\n".join(lines)
 

@@ -60,7 +60,7 @@ class PDGrid(_Strict):
     horizon_factor: float = Field(3.015, ge=1.0, description="delta / dx (must be >= 1: at least one neighbour)")
     partial_volumes: bool = Field(True, description="use partial-volume factors beta_j")
     fix_x0: bool = Field(True, description="hold the node at x = 0 at u = 0 (besides the fictitious layer)")
-    fictitious_layers: int | None = Field(None, ge=0, description="fixed nodes left of x = 0 (default: ceil(factor))")
+    fictitious_layers: int | None = Field(None, ge=0, description="fixed nodes left of x = 0 (default: those within delta + dx/2, 3 for 3.015)")
 
 
 class TimeCfg(_Strict):

@@ -96,7 +96,8 @@ def build_pd(case: Case, role: str = "reference", name: str | None = None) -> Li
         layers = {"gamma1": ("input", lay.pd_input), "to_fe": ("output", lay.pd_output)}
     n_fict = 0
     if np.isclose(real[0], 0.0):
-        n_fict = case.pd.fictitious_layers if case.pd.fictitious_layers is not None else math.ceil(case.pd.horizon_factor)
+        reach = math.floor(case.pd.horizon_factor + 0.5 + 1e-12)  # nodes within delta + dx/2: 3 for 3.015
+        n_fict = case.pd.fictitious_layers if case.pd.fictitious_layers is not None else reach
     x = np.concatenate([-dx * np.arange(n_fict, 0, -1), real])
     m, k = pd_bar_matrices(x, dx, case.material.E, case.geometry.A, case.material.rho, delta, case.pd.partial_volumes)
     fixed = list(range(n_fict))
