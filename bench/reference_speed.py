@@ -1,0 +1,45 @@
+"""Wall time of the full case-1 reference runs (166,667 steps): PD on 5,001 nodes, FE on 1,001.
+
+Prints the median of --repeat runs of the time-stepping loop (solver construction and its
+critical-dt eigenvalue reported separately) and steps per second.
+Usage: python bench/reference_speed.py [--repeat 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+from cases import load_case
+from coupling_manager.recording import Recorder
+from coupling_manager.runner import march
+from solvers.factory import build_fe, build_pd
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--repeat", type=int, default=3)
+    args = ap.parse_args()
+    case = load_case("free_vibration")
+    for model, build in (("pd", build_pd), ("fe", build_fe)):
+        builds, loops = [], []
+        for _ in range(args.repeat):
+            t0 = time.perf_counter()
+            s = build(case)
+            s.history.reserve(case.n_steps + 1)
+            t1 = time.perf_counter()
+            march(s, case.n_steps, Recorder(case, [s]))
+            t2 = time.perf_counter()
+            builds.append(t1 - t0)
+            loops.append(t2 - t1)
+        loop = statistics.median(loops)
+        print(
+            f"{model}: {len(s.x)} dofs, {case.n_steps} steps, loop median {loop:.2f} s "
+            f"({case.n_steps / loop:,.0f} steps/s, {1e6 * loop / case.n_steps:.1f} us/step), "
+            f"build median {statistics.median(builds):.3f} s, runs {args.repeat}"
+        )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,65 @@
+"""`pdfe run`: result directory format, repeatability from case.toml, and clear input errors."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from coupling_manager.cli import EXIT_BAD_INPUT, main
+from coupling_manager.results import RESULT_FILES, read_result
+
+SHORT = ["--set", "time.t_end=2e-4", "--set", "time.snapshot_times=[1e-4, 2e-4]", "--quiet"]
+
+
+def test_run_writes_the_result_directory_and_repeats_from_case_toml(tmp_path, capsys):
+    out = tmp_path / "r"
+    assert main(["run", "free_vibration", "--method", "pd", "--out", str(out), *SHORT]) == 0
+    for f in RESULT_FILES:
+        assert (out / f).is_file(), f
+    r = read_result(out)
+    assert {"t", "tip_u", "snapshot_t", "x_pd", "snap_pd", "energy"} <= set(r)
+    assert r["snap_pd"].shape == (2, r["x_pd"].size)
+    assert r["t"].size == r["tip_u"].size == round(2e-4 / 1.5e-7) + 1
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["status"] == "ok" and m["steps"] == round(2e-4 / 1.5e-7)
+    again = tmp_path / "again"
+    assert main(["run", str(out / "case.toml"), "--method", "pd", "--out", str(again), "--quiet"]) == 0
+    r2 = read_result(again)
+    np.testing.assert_array_equal(r["tip_u"], r2["tip_u"])  # bitwise repeat
+    np.testing.assert_array_equal(r["snap_pd"], r2["snap_pd"])
+
+
+@pytest.mark.parametrize(
+    "override,expected",
+    [
+        ("time.dt=2e-6", ["2e-06", "1.1", "critical"]),  # PD critical dt is 1.100e-6 s
+        ("material.Young=1.0", ["material.Young", "unknown key"]),
+        ("material.E=-1.0", ["material.E", "-1.0", "greater than 0"]),
+        ("time.dt=0", ["time.dt", "greater than 0"]),
+        ("pd.horizon_factor=0.5", ["pd.horizon_factor", "0.5", "greater than or equal to 1"]),
+        ("geometry.L='long'", ["geometry.L", "'long'", "valid number"]),
+        ("coupling.x_interface=7.0", ["x_interface", "7.0", "inside the bar"]),
+    ],
+)
+def test_bad_input_fails_clearly_and_writes_nothing(tmp_path, capsys, override, expected):
+    out = tmp_path / "never"
+    code = main(["run", "free_vibration", "--method", "pd", "--out", str(out), "--set", override, "--quiet"])
+    err = capsys.readouterr().err
+    assert code == EXIT_BAD_INPUT
+    for word in expected:
+        assert word in err, (word, err)
+    assert not out.exists()
+
+
+def test_unknown_case_and_method_are_refused(tmp_path, capsys):
+    assert main(["run", "no_such_case", "--out", str(tmp_path / "x")]) == EXIT_BAD_INPUT
+    assert "built-in case" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["run", "free_vibration", "--method", "magic"])
+
+
+def test_console_script_is_installed():
+    out = subprocess.run([sys.executable, "-m", "coupling_manager.cli", "run", "--help"], capture_output=True, text=True)
+    assert out.returncode == 0 and "--method" in out.stdout
