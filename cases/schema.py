@@ -102,7 +102,14 @@ class SchwarzCfg(_Strict):
     config_case: int = Field(5, ge=0, le=5, description="paper's case 1-5 sets gamma1/gamma2; 0: use gamma1/gamma2 as given")
     gamma1: GammaSpec = Field("2delta", description="PD Dirichlet layer thickness: 'dx', 'delta', '2delta' or metres")
     gamma2: GammaSpec = Field("2delta", description="FE Dirichlet layer thickness: 'dx', 'delta', '2delta' or metres")
-    overlap: float = Field(0.0, ge=0, description="extra overlap (m) where both subdomains have free nodes")
+    overlap: float = Field(0.0, ge=0, description="extra overlap (m) between the subdomains, right of x_I")
+    overlap_mode: Literal["owned", "free"] = Field(
+        "owned",
+        description=(
+            "'owned': PD nodes in the overlap take FE's displacements (one dynamic state per node, stable); "
+            "'free': both models evolve the overlap independently (unstable with explicit time stepping, SPEC)"
+        ),
+    )
     eps: float = Field(1e-12, gt=0, description="convergence tolerance on the interface residual (m)")
     convergence: Literal["absolute", "relative"] = "absolute"
     max_iterations: int = Field(50, ge=1)

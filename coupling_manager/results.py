@@ -37,8 +37,11 @@ def _jsonable(v):
     return v
 
 
-def write_result_dir(out: Path, case: Case, arrays: dict[str, np.ndarray], metrics: dict, log_text: str) -> None:
-    """Write all four files; each is written to a temporary name first, then renamed."""
+def write_result_dir(
+    out: Path, case: Case, arrays: dict[str, np.ndarray], metrics: dict, log_text: str, extra_files: dict[str, str] | None = None
+) -> None:
+    """Write all four files (plus method-specific text files such as ``iterations.log``);
+    each is written to a temporary name first, then renamed."""
     out.mkdir(parents=True, exist_ok=True)
 
     def _atomic(name: str, writer) -> None:
@@ -53,6 +56,8 @@ def write_result_dir(out: Path, case: Case, arrays: dict[str, np.ndarray], metri
     _atomic("result.npz", _npz)
     _atomic("case.toml", lambda p: p.write_text(case_to_toml(case)))
     _atomic("run.log", lambda p: p.write_text(log_text))
+    for name, text in (extra_files or {}).items():
+        _atomic(name, lambda p, text=text: p.write_text(text))
     _atomic("metrics.json", lambda p: p.write_text(json.dumps(_jsonable(metrics), indent=2, sort_keys=True) + "\n"))
 
 

@@ -266,13 +266,14 @@ def run_case(case: Case, method: str, out: Path, options: RunOptions | None = No
         wall = time.perf_counter() - t0
         metrics = {"case": case.name, "method": method, "status": status, "wall_seconds": wall, "steps": int(len(res["t"]) and round(res["t"][-1] / case.time.dt))}
         metrics["steps_per_second"] = metrics["steps"] / extra.get("loop_seconds", wall) if metrics["steps"] else 0.0
+        files = extra.pop("_files", {})
         metrics.update(extra)
         if status == "ok":
             metrics.update(compute_metrics(case, method, res, zone))
         else:
             metrics["error"] = error
         log.info("done in %.3f s: %s", wall, {k: v for k, v in metrics.items() if isinstance(v, (int, float))})
-        write_result_dir(Path(out), case, res, metrics, buf.getvalue())
+        write_result_dir(Path(out), case, res, metrics, buf.getvalue(), files)
         if status != "ok":
             raise RunFailed(f"{error}; results up to the last committed step are in {out}")
         return metrics

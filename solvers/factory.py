@@ -65,7 +65,12 @@ def build_fe(case: Case, role: str = "reference", name: str | None = None, dt: f
     m, k = fe_bar_matrices(x, case.material.E, case.geometry.A, case.material.rho)
     at_end = bool(np.isclose(x[-1], case.geometry.L))
     tip = x.size - 1 if at_end else None
-    return LinearExplicitSolver(
+    cls = LinearExplicitSolver
+    if role == "schwarz" and case.schwarz.fe_integrator == "newmark":
+        from solvers.newmark import NewmarkSolver
+
+        cls = NewmarkSolver
+    return cls(
         kind="fe",
         name=name or f"fe-{role}",
         x=x,

@@ -182,6 +182,19 @@ class LinearExplicitSolver(Solver):
         if np.any(self.mass[free] <= 0):
             bad = int(np.flatnonzero(free & (self.mass <= 0))[0])
             raise ValueError(f"{name}: node {bad} at x = {self.x[bad]:.6g} m moves but has mass {self.mass[bad]:.3g} kg")
+        # K u = K_A u + K_B u_in: K_B holds the columns of input-layer nodes, so the bulk of the
+        # force (K_A u) can be computed before the interface data of a step has arrived
+        self._in_idx = self._presc_idx[1:] if drive is not None else self._presc_idx
+        in_mask = np.zeros(n, dtype=bool)
+        in_mask[self._in_idx] = True
+        self._k_a = sp.csr_matrix(k.multiply((~in_mask).astype(float)[None, :]))
+        self._k_a.eliminate_zeros()
+        self._k_a.sort_indices()
+        self._k_b = sp.csr_matrix(k.tocsc()[:, self._in_idx])
+        self._k_b.sort_indices()
+        self._in_off = 1 if drive is not None else 0
+        outputs = [np.asarray(nodes) for ln, (role, nodes) in layers.items() if role == "output"]
+        self._explicit_interface = not any(np.isin(o, self._in_idx).any() for o in outputs)
         self._neg_inv_m = np.zeros(n)
         self._neg_inv_m[free] = -1.0 / self.mass[free]
         self.dt_critical = float(dt_critical) if dt_critical is not None else critical_time_step(self.mass, k, free)
@@ -204,6 +217,7 @@ class LinearExplicitSolver(Solver):
         self.step_index = 0
         self.t = 0.0
         self._trial = False
+        self._phase = 0
         self._set_since_commit: set[str] = set()
         self.probes = np.asarray(probes or [], dtype=np.int64)
         self.history = History(self.probes.size)
@@ -214,19 +228,25 @@ class LinearExplicitSolver(Solver):
         }
 
     # -- numerics ---------------------------------------------------------------------------
-    def _internal_force(self, u: np.ndarray) -> np.ndarray:
-        """K u (N) into a reused buffer."""
-        f = self._f
+    @staticmethod
+    def _matvec_add(k: sp.csr_matrix, x: np.ndarray, out: np.ndarray) -> None:
+        """out += k @ x without temporaries."""
         if _csr_matvec is not None:
-            f.fill(0.0)
-            k = self.stiffness
-            _csr_matvec(k.shape[0], k.shape[1], k.indptr, k.indices, k.data, u, f)
+            _csr_matvec(k.shape[0], k.shape[1], k.indptr, k.indices, k.data, x, out)
         else:  # pragma: no cover
-            f[:] = self.stiffness @ u
-        return f
+            out += k @ x
 
-    def _accel(self, s: _State) -> None:
-        f = self._internal_force(s.u)
+    def _interior_force(self, u: np.ndarray) -> None:
+        """f = K_A u (N): the force of every node from all but the input-layer displacements."""
+        self._f.fill(0.0)
+        self._matvec_add(self._k_a, u, self._f)
+
+    def _accel(self, s: _State, interior_done: bool = False) -> None:
+        if not interior_done:
+            self._interior_force(s.u)
+        f = self._f
+        if self._in_idx.size:
+            self._matvec_add(self._k_b, s.u[self._in_idx], f)
         s.strain = 0.5 * float(np.dot(s.u, f))
         if self.f_ext is not None:
             np.subtract(f, self.f_ext, out=f)
@@ -244,7 +264,7 @@ class LinearExplicitSolver(Solver):
             dt_critical=self.dt_critical if math.isfinite(self.dt_critical) else 1e300,
             step_index=self.step_index,
             t=self.t,
-            explicit_interface=True,
+            explicit_interface=self._explicit_interface,
         )
 
     def set_interface(self, layer: str, values: np.ndarray) -> None:
@@ -256,25 +276,53 @@ class LinearExplicitSolver(Solver):
         self._set_since_commit.add(layer)
 
     def step(self) -> None:
+        self.predict()
+        self.interior()
+        self.correct()
+
+    # The three phases of step(), used by the peer-to-peer coupling path to overlap the
+    # exchange of interface data with the bulk of the force computation:
+    #   predict()  -> output layers hold their t_{n+1} values (explicit: free nodes)
+    #   interior() -> K_A u_{n+1}, independent of this step's input data
+    #   correct()  -> input data applied, K_B u_in added, a_{n+1} and v_{n+1}
+    def predict(self) -> None:
+        """Trial displacements at t_{n+1} of all non-input nodes (m) from the committed state."""
         c, tr, dt = self._c, self._tr, self.dt
-        hdt = 0.5 * dt
-        np.multiply(c.a, hdt, out=tr.v)
+        np.multiply(c.a, 0.5 * dt, out=tr.v)
         tr.v += c.v
         np.multiply(tr.v, dt, out=tr.u)
         tr.u += c.u
         if self.drive is not None:
             self._presc_vals[0] = self.drive.u(self.t + dt)
-        if self._presc_idx.size:
-            tr.u[self._presc_idx] = self._presc_vals
-        self._accel(tr)
-        np.multiply(tr.a, hdt, out=self._tmp)
+            tr.u[self.drive.node] = self._presc_vals[0]
+        self._phase = 1
+
+    def interior(self) -> None:
+        """Bulk of the internal force, K_A u_{n+1} (N); call after :meth:`predict`."""
+        self._interior_force(self._tr.u)
+        self._phase = 2
+
+    def correct(self) -> None:
+        """Apply the input-layer data, finish a_{n+1}, v_{n+1}; the trial step is complete."""
+        c, tr, dt = self._c, self._tr, self.dt
+        if self._phase != 2:
+            raise CallOrderError(f"{self.name}: correct() needs predict() and interior() first")
+        if self._in_idx.size:
+            tr.u[self._in_idx] = self._presc_vals[self._in_off :]
+        self._accel(tr, interior_done=True)
+        np.multiply(tr.a, 0.5 * dt, out=self._tmp)
         tr.v += self._tmp
         if self._presc_idx.size:
             p = self._presc_idx
             tr.v[p] = (tr.u[p] - c.u[p]) / dt
             if self.drive is not None:
                 tr.v[self.drive.node] = self.drive.du(self.t + dt)
+        self._phase = 0
         self._trial = True
+
+    def trial_values(self, layer: str) -> np.ndarray:
+        """Trial displacements (m) on ``layer`` after :meth:`predict` (a view; copy to keep)."""
+        return self._tr.u[self._layer_nodes[layer]]
 
     def get_interface(self, layer: str) -> np.ndarray:
         if not self._trial:

@@ -3,10 +3,17 @@
 With x_I the interface snapped down to the nearest FE node (so that every PD Gamma_1 node lies
 in an element of free FE nodes), o the extra overlap (m), and dx_FE >= dx_PD:
 
-* PD free nodes: x > x_I. PD input layer Gamma_1: the n1 PD nodes just left of them
-  (n1 = gamma1 / dx_PD rounded, at least 1), prescribed from the FE field.
 * FE free nodes: x <= x_I + o. FE input layer Gamma_2: the n2 FE nodes just right of them
   (n2 = gamma2 / dx_FE rounded, at least 1), prescribed from the PD field.
+* PD free nodes: x > x_I ('free' overlap) or x > x_I + o ('owned' overlap, the default: the
+  PD nodes inside the overlap belong to Gamma_1 and follow FE, so every node has one dynamic
+  state). PD input layer Gamma_1: the n1 PD nodes just left of the free ones (n1 = gamma1 /
+  dx_PD rounded, at least 1, plus the overlap's nodes when owned), prescribed from FE.
+
+Why 'owned': with central differences, a region in which two different operators evolve the
+same material independently makes the converged scheme u'' = -A_eff u have complex eigenvalues,
+so a grid-scale mode grows for every dt (SPEC "Schwarz with free overlap"; see
+``coupling_manager.analysis``).
 * Output layers: the nodes each side needs to interpolate (linearly) the other side's input.
 
 Indices are into the subdomain's own real nodes (the FE subdomain starts at the FE node x = 0,
@@ -66,9 +73,14 @@ def schwarz_layout(case: Case) -> SchwarzLayout:
             "refine the PD grid or coarsen the FE mesh"
         )
     x_i = float(xf[np.searchsorted(xf, x_i + tol, side="right") - 1])  # snap to the FE node <= x_I
-    first_free_pd = int(np.searchsorted(xp, x_i + tol, side="right"))
-    pd_first = first_free_pd - n1
     last_free_fe = int(np.searchsorted(xf, x_i + o + tol, side="right")) - 1
+    owned = case.schwarz.overlap_mode == "owned"
+    # owned overlap ends on the last free FE node, so FE free elements cover all of Gamma_1
+    x_pd_free_from = float(xf[last_free_fe]) if owned else x_i
+    first_free_pd = int(np.searchsorted(xp, x_pd_free_from + tol, side="right"))
+    if owned:  # Gamma_1 = n1 layers left of x_I plus every PD node inside the overlap
+        n1 += first_free_pd - int(np.searchsorted(xp, x_i + tol, side="right"))
+    pd_first = first_free_pd - n1
     fe_n = last_free_fe + 1 + n2
     if pd_first < 1 or fe_n > xf.size - 1 or first_free_pd > xp.size - 2:
         raise ValueError(

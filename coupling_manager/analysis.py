@@ -1,0 +1,54 @@
+"""Spectral analysis of the converged explicit Schwarz scheme (SPEC "Schwarz with free overlap").
+
+With lumped mass and central differences the converged per-step iteration is the explicit
+scheme for u'' = -A_eff u on the union of both subdomains' free nodes, where each input layer is
+the interpolation of the other side's output layer. A non-real eigenvalue lambda of A_eff gives a
+mode exp(i sqrt(lambda) t) that grows at the rate |Im sqrt(lambda)| (1/s) for every dt.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from solvers.linear_explicit import LinearExplicitSolver
+
+
+def effective_operator(
+    fe: LinearExplicitSolver, pd: LinearExplicitSolver, w_fe: np.ndarray, w_pd: np.ndarray,
+    fe_in: str, fe_out: str, pd_in: str, pd_out: str,
+) -> np.ndarray:
+    """Dense A_eff (1/s^2) on [FE free nodes, PD free nodes]."""
+    F, P = np.flatnonzero(fe.free), np.flatnonzero(pd.free)
+    nF, nP = F.size, P.size
+    pos_f = -np.ones(fe.x.size, dtype=int)
+    pos_f[F] = np.arange(nF)
+    pos_p = -np.ones(pd.x.size, dtype=int)
+    pos_p[P] = nF + np.arange(nP)
+    n = nF + nP
+
+    def layer_map(pos, nodes) -> np.ndarray:
+        e = np.zeros((len(nodes), n))
+        idx = pos[np.asarray(nodes)]
+        if np.any(idx < 0):
+            raise ValueError("output layers must consist of free nodes")
+        e[np.arange(len(nodes)), idx] = 1.0
+        return e
+
+    g2 = w_fe @ layer_map(pos_p, fe_layer := pd.layer_info[pd_out].nodes)  # FE Gamma_2 values from z
+    g1 = w_pd @ layer_map(pos_f, fe.layer_info[fe_out].nodes)  # PD Gamma_1 values from z
+    del fe_layer
+    a = np.zeros((n, n))
+    for solver, rows_pos, idx, g, in_name in ((fe, np.arange(nF), F, g2, fe_in), (pd, nF + np.arange(nP), P, g1, pd_in)):
+        k = solver.stiffness.tocsr()
+        own = np.flatnonzero(solver.free)
+        kin = k[idx][:, own].toarray()
+        a[np.ix_(rows_pos, rows_pos)] = kin / solver.mass[idx, None]
+        nodes = np.asarray(solver.layer_info[in_name].nodes)
+        a[rows_pos] += (k[idx][:, nodes].toarray() / solver.mass[idx, None]) @ g
+    return a
+
+
+def growth_rate(a_eff: np.ndarray) -> float:
+    """Largest |Im sqrt(lambda)| (1/s) over the eigenvalues lambda of A_eff: 0 for a stable real spectrum."""
+    lam = np.linalg.eigvals(a_eff)
+    return float(np.max(np.abs(np.sqrt(lam.astype(complex)).imag)))

@@ -1,0 +1,376 @@
+"""The Schwarz alternating coupling manager (paper Sect. 3.1, steps 1-7; SPEC "Coupled runs").
+
+Two solvers, FE (left) and PD (right), each with one input layer (Dirichlet data) and one
+output layer (the nodes that interpolate the other side's input layer). Per time step n -> n+1:
+
+1. FE steps with a guess of its Gamma_2 data (the last converged values),
+2. its displacements are interpolated (linearly) onto PD's Gamma_1,
+3. PD steps with them,
+4. PD's displacements are interpolated onto FE's Gamma_2,
+5. FE steps again with them (next iteration),
+6. until max |Gamma_2 data change| <= eps (absolute, or relative to max |Gamma_2 data|),
+7. both commit.
+
+Two ways to run it, one result:
+
+* ``relay`` — the manager carries every iteration: one combined request per solver per
+  iteration (set interface + step + get interface); Gauss-Seidel (FE then PD) or Jacobi (both at
+  once); constant or Aitken under-relaxation; implicit (Newmark) FE. Every step's iterations and
+  residual go to ``iterations.log``.
+* ``peer`` — when both solvers are explicit (their output layers do not depend on this step's
+  input data, ``explicit_interface``), the iteration reaches its fixed point in one exchange:
+  the first sweep's outputs are already exact, the second sweep reproduces them bit for bit
+  (SPEC: "reaches its fixed point in two sweeps and the sweep order does not matter"). The
+  solvers then exchange their layers directly (PAIR sockets, one frame each way per step,
+  both at once, i.e. Jacobi) and the manager only supervises in chunks of steps. This is the
+  default for explicit runs; ``relay`` with eps = 0 gives bitwise the same fields (tested).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import zmq
+
+from cases.loader import case_to_toml
+from cases.schema import Case
+from coupling_manager.endpoints import InprocEndpoint, SolverFailure, ZmqEndpoint
+from coupling_manager.launch import Launched, launch_solver
+from coupling_manager.recording import Recorder
+from coupling_manager.relaxation import make_relaxation
+from protocols.solver_api import PROTOCOL_VERSION, SolverInfo
+from protocols.wire import map_interface
+from solvers.fe_bar import element_interpolation
+
+
+class CouplingError(ValueError):
+    """The two solvers cannot be coupled as configured (layout, dt, protocol); nothing was run."""
+
+
+def _single_layer(info: SolverInfo, role: str) -> str:
+    names = [n for n, li in info.layers.items() if li.role == role]
+    if len(names) != 1:
+        raise CouplingError(f"solver {info.name!r} must declare exactly one {role} layer for Schwarz coupling, it declares {names}")
+    return names[0]
+
+
+class SchwarzCoupling:
+    """Drives one FE and one PD endpoint through the Schwarz iteration; records their output."""
+
+    def __init__(self, case: Case, fe, pd, fe_info: SolverInfo, pd_info: SolverInfo, log: logging.Logger):
+        self.case, self.fe, self.pd, self.log = case, fe, pd, log
+        for info in (fe_info, pd_info):
+            if info.protocol_version != PROTOCOL_VERSION:
+                raise CouplingError(f"solver {info.name!r} speaks protocol {info.protocol_version}, the manager {PROTOCOL_VERSION}")
+        if not math.isclose(fe_info.dt, pd_info.dt, rel_tol=1e-12):
+            raise CouplingError(f"time steps differ: FE solver {fe_info.name!r} dt = {fe_info.dt:.6g} s, PD solver {pd_info.name!r} dt = {pd_info.dt:.6g} s")
+        if not math.isclose(fe_info.dt, case.time.dt, rel_tol=1e-12):
+            raise CouplingError(f"solvers use dt = {fe_info.dt:.6g} s but the case says time.dt = {case.time.dt:.6g} s")
+        self.fe_in, self.fe_out = _single_layer(fe_info, "input"), _single_layer(fe_info, "output")
+        self.pd_in, self.pd_out = _single_layer(pd_info, "input"), _single_layer(pd_info, "output")
+        x_fe_in = np.asarray(fe_info.layers[self.fe_in].x)
+        x_fe_out = np.asarray(fe_info.layers[self.fe_out].x)
+        x_pd_in = np.asarray(pd_info.layers[self.pd_in].x)
+        x_pd_out = np.asarray(pd_info.layers[self.pd_out].x)
+        try:  # linear interpolation between non-matching grids
+            self.w_fe = element_interpolation(x_pd_out, x_fe_in).toarray()  # FE Gamma_2 <- PD output layer
+            self.w_pd = element_interpolation(x_fe_out, x_pd_in).toarray()  # PD Gamma_1 <- FE output layer
+        except ValueError as err:
+            raise CouplingError(f"interface layers do not overlap: {err}") from None
+        self.zone = (float(x_pd_in.min()), float(x_fe_in.max()))
+        self.explicit = fe_info.explicit_interface and pd_info.explicit_interface
+        self.fe_info, self.pd_info = fe_info, pd_info
+        self.rows: list[tuple[int, int, float, float]] = []  # step, iterations, residual, omega
+        self.histories: list[list[dict]] = [[], []]
+        self.rows_fetched = [0, 0]
+        self.committed = 0
+
+    # -- bookkeeping ---------------------------------------------------------------------------
+    def endpoints(self):
+        return (self.fe, self.pd)
+
+    def fetch_history(self) -> None:
+        """Pull the per-commit records the solvers made since the last fetch."""
+        for k, ep in enumerate(self.endpoints()):
+            h = ep.probe_history(self.rows_fetched[k])
+            if len(h["t"]):
+                self.histories[k].append(h)
+                self.rows_fetched[k] += len(h["t"])
+
+    def merged_histories(self) -> list[dict]:
+        """Both solvers' records over the rows both have (the last globally committed step)."""
+        out = []
+        for chunks in self.histories:
+            if not chunks:
+                out.append({"step": np.zeros(0, dtype=np.int64), "t": np.zeros(0), "probes": np.zeros((0, 0)), "kinetic": np.zeros(0), "strain": np.zeros(0)})
+                continue
+            out.append({k: np.concatenate([c[k] for c in chunks]) for k in chunks[0]})
+        n = min(len(h["t"]) for h in out)
+        return [{k: v[:n] for k, v in h.items()} for h in out]
+
+    # -- relay mode: the manager carries every iteration ------------------------------------------
+    def run_relay(self, n_steps: int, rec: Recorder, progress=None) -> None:
+        cfg = self.case.schwarz
+        fe, pd = self.fe, self.pd
+        relax = make_relaxation(cfg.relaxation, cfg.omega)
+        # starting guesses: the committed layer values of each side
+        f_out = fe.fields()["u"][self.fe_info.layers[self.fe_out].nodes]
+        p_out = pd.fields()["u"][self.pd_info.layers[self.pd_out].nodes]
+        g2 = map_interface(self.w_fe, p_out)
+        g1 = map_interface(self.w_pd, f_out)
+        jacobi = cfg.variant == "jacobi"
+        nxt = rec.next_snapshot_step()
+        last_fetch = time.monotonic()
+        for n in range(1, n_steps + 1):
+            relax.reset()
+            res = math.inf
+            for k in range(1, cfg.max_iterations + 1):
+                if jacobi:
+                    fe.advance_send(n, k, {self.fe_in: g2}, [self.fe_out])
+                    pd.advance_send(n, k, {self.pd_in: g1}, [self.pd_out])
+                    f_out = fe.advance_recv(n, k)[self.fe_out]
+                    p_out = pd.advance_recv(n, k)[self.pd_out]
+                    g_old = np.concatenate([g1, g2])
+                    g_new = np.concatenate([map_interface(self.w_pd, f_out), map_interface(self.w_fe, p_out)])
+                else:
+                    fe.advance_send(n, k, {self.fe_in: g2}, [self.fe_out])
+                    f_out = fe.advance_recv(n, k)[self.fe_out]
+                    g1 = map_interface(self.w_pd, f_out)
+                    pd.advance_send(n, k, {self.pd_in: g1}, [self.pd_out])
+                    p_out = pd.advance_recv(n, k)[self.pd_out]
+                    g_old, g_new = g2, map_interface(self.w_fe, p_out)
+                r = g_new - g_old
+                res = float(np.max(np.abs(r))) if r.size else 0.0
+                if cfg.convergence == "relative":
+                    res /= max(float(np.max(np.abs(g_new))), 1e-300)
+                if res <= cfg.eps:
+                    break
+                g = relax.update(g_old, r)
+                if jacobi:
+                    g1, g2 = g[: g1.size], g[g1.size :]
+                else:
+                    g2 = g
+            else:
+                raise SolverFailure(
+                    "schwarz", f"no convergence after {cfg.max_iterations} iterations (residual {res:.3e} > eps = {cfg.eps:.3e})", n, cfg.max_iterations
+                )
+            self.rows.append((n, k, res, relax.omega))
+            fe.commit_send(n)
+            pd.commit_send(n)
+            fe.commit_recv(n)
+            pd.commit_recv(n)
+            self.committed = n
+            if n == nxt:
+                rec.grab(n)
+                nxt = rec.next_snapshot_step()
+            if progress is not None and n % 500 == 0:
+                progress.update(500)
+            if time.monotonic() - last_fetch > 2.0:
+                self.fetch_history()
+                last_fetch = time.monotonic()
+        self.fetch_history()
+
+    # -- peer mode: the solvers exchange directly, the manager supervises in chunks ----------------
+    def setup_peer(self, peer_timeout_s: float) -> None:
+        fe, pd = self.fe, self.pd
+        if isinstance(fe, ZmqEndpoint):
+            host = pd.endpoint.split("://", 1)[1].rsplit(":", 1)[0]
+            bound = pd.peer_bind(f"tcp://{host}:*" if pd.endpoint.startswith("tcp://") else pd.endpoint + ".peer")
+            fe.peer_connect(bound)
+            fe.peer_setup(self.fe_out, self.fe_in, self.w_fe, peer_timeout_s)
+            pd.peer_setup(self.pd_out, self.pd_in, self.w_pd, peer_timeout_s)
+            self.log.info("direct data path: PD bound %s, FE connected", bound)
+
+    def _inproc_run(self, first: int, n: int) -> None:
+        fe, pd = self.fe.solver, self.pd.solver
+        split = self.fe.split and self.pd.split
+        for step in range(first, first + n):
+            if split:
+                fe.predict()
+                pd.predict()
+                of, op = fe.trial_values(self.fe_out), pd.trial_values(self.pd_out)
+                fe.interior()
+                pd.interior()
+                fe.set_interface(self.fe_in, map_interface(self.w_fe, op))
+                pd.set_interface(self.pd_in, map_interface(self.w_pd, of))
+                fe.correct()
+                pd.correct()
+            else:
+                fe.step()
+                pd.step()
+                of, op = np.array(fe.get_interface(self.fe_out)), np.array(pd.get_interface(self.pd_out))
+                fe.set_interface(self.fe_in, map_interface(self.w_fe, op))
+                pd.set_interface(self.pd_in, map_interface(self.w_pd, of))
+                fe.step()
+                pd.step()
+            fe.commit()
+            pd.commit()
+
+    def _wait_both(self, first: int, last: int, timeout_s: float) -> None:
+        """Await both run replies; a dead or silent solver is reported as soon as it is seen."""
+        pending = {0: self.fe, 1: self.pd}
+        poller = zmq.Poller()
+        for ep in pending.values():
+            poller.register(ep.sock, zmq.POLLIN)
+        deadline = time.monotonic() + timeout_s
+        while pending:
+            ready = dict(poller.poll(100))
+            for k, ep in list(pending.items()):
+                if ep.sock in ready:
+                    ep.run_recv(1.0)
+                    del pending[k]
+            for k, ep in pending.items():
+                if ep.process is not None and ep.process.poll() is not None:
+                    raise SolverFailure(ep.name, f"process exited with code {ep.process.returncode} while running steps {first}-{last}", first, 1)
+            if pending and time.monotonic() > deadline:
+                k, ep = next(iter(pending.items()))
+                raise SolverFailure(ep.name, f"no reply within {timeout_s:.3g} s while running steps {first}-{last} (hung?)", first, 1)
+
+    def run_peer(self, n_steps: int, rec: Recorder, progress=None, step_timeout_floor: float = 3.0) -> None:
+        zmq_mode = isinstance(self.fe, ZmqEndpoint)
+        n, chunk, per_step = 1, 64, None
+        nxt = rec.next_snapshot_step()
+        last_fetch = time.monotonic()
+        while n <= n_steps:
+            m = min(chunk, n_steps - n + 1)
+            if nxt is not None and nxt >= n:
+                m = min(m, nxt - n + 1)
+            t0 = time.perf_counter()
+            if zmq_mode:
+                self.fe.run_send(n, m)
+                self.pd.run_send(n, m)
+                expected = (per_step or 1e-3) * m
+                self._wait_both(n, n + m - 1, step_timeout_floor + 20 * expected)
+            else:
+                self._inproc_run(n, m)
+            dt_wall = time.perf_counter() - t0
+            per_step = dt_wall / m if per_step is None else 0.7 * per_step + 0.3 * dt_wall / m
+            self.committed = n + m - 1
+            self.rows.append((self.committed, 1, 0.0, 1.0))
+            if self.committed == nxt:
+                rec.grab(self.committed)
+                nxt = rec.next_snapshot_step()
+            if progress is not None:
+                progress.update(m)
+            n += m
+            chunk = int(min(20000, max(16, 0.25 / max(per_step, 1e-7))))
+            if zmq_mode and time.monotonic() - last_fetch > 2.0:
+                self.fetch_history()
+                last_fetch = time.monotonic()
+        self.fetch_history()
+
+    def iteration_log(self, mode: str) -> str:
+        """preCICE-like per-step iteration log (one row per time step; per chunk in peer mode)."""
+        lines = [f"# Schwarz iterations, mode {mode}; residual = max |change of Gamma data| ({self.case.schwarz.convergence})"]
+        if mode == "peer":
+            lines.append("# explicit solvers: one exchange per step is the fixed point; rows are chunks ending at TimeStep")
+        lines.append(f"{'TimeStep':>10} {'Iterations':>10} {'Residual':>14} {'Omega':>8}")
+        lines += [f"{n:>10d} {k:>10d} {r:>14.6e} {w:>8.4f}" for n, k, r, w in self.rows]
+        return "\n".join(lines) + "\n"
+
+
+def _open_endpoints(case: Case, options, workdir: Path, log: logging.Logger):
+    """In-process solvers, processes started elsewhere, or processes launched here."""
+    from solvers.factory import build_fe, build_pd
+
+    launched: list[Launched] = []
+    if options.transport == "inproc" and not (options.fe_endpoint or options.pd_endpoint):
+        return InprocEndpoint(build_fe(case, "schwarz"), "fe"), InprocEndpoint(build_pd(case, "schwarz"), "pd"), launched
+    eps = {}
+    case_path = workdir / "case.toml"
+    case_path.write_text(case_to_toml(case))
+    for kind, given in (("fe", options.fe_endpoint), ("pd", options.pd_endpoint)):
+        if given:
+            eps[kind] = ZmqEndpoint(given, kind)
+    to_launch = [k for k in ("fe", "pd") if k not in eps]
+    for kind in to_launch:  # start both before waiting for either: imports overlap
+        launched.append(launch_solver(kind, case_path, kind, workdir))
+    for la in launched:
+        eps[la.name] = ZmqEndpoint(la.endpoint, la.name, process=la.process)
+        log.info("launched %s solver, pid %d, serving %s", la.name, la.process.pid, la.endpoint)
+    return eps["fe"], eps["pd"], launched
+
+
+def run_schwarz(case: Case, options, log: logging.Logger):
+    """Run ``case`` with Schwarz coupling; returns (result arrays, extra metrics, zone, status, error)."""
+    from coupling_manager.runner import Progress
+
+    cfg = case.schwarz
+    workdir = Path(tempfile.mkdtemp(prefix="pdfe-schwarz-"))
+    launched: list[Launched] = []
+    fe = pd = None
+    t_setup = time.perf_counter()
+    try:
+        fe, pd, launched = _open_endpoints(case, options, workdir, log)
+        try:
+            (fi, fcaps), (pi, pcaps) = fe.hello(), pd.hello()
+        except SolverFailure as err:
+            raise CouplingError(f"handshake failed: {err}") from None
+        coupling = SchwarzCoupling(case, fe, pd, fi, pi, log)
+        forced = options.extra.get("schwarz_mode")
+        peer_ok = coupling.explicit and "peer-explicit" in fcaps and "peer-explicit" in pcaps
+        mode = forced or ("peer" if peer_ok and cfg.relaxation == "constant" and cfg.omega == 1.0 else "relay")
+        if mode == "peer" and not peer_ok:
+            raise CouplingError("schwarz mode 'peer' needs two explicit solvers offering 'peer-explicit'")
+        log.info(
+            "Schwarz: FE %s (%d nodes, in %s, out %s), PD %s (%d nodes, in %s, out %s), mode %s, variant %s",
+            fi.name, len(fi.x), coupling.fe_in, coupling.fe_out, pi.name, len(pi.x), coupling.pd_in, coupling.pd_out,
+            mode, "jacobi (exact)" if mode == "peer" else cfg.variant,
+        )
+        if mode == "peer":
+            coupling.setup_peer(peer_timeout_s=options.extra.get("peer_timeout_s", 5.0))
+        rec = Recorder(case, [fe, pd])
+        setup_seconds = time.perf_counter() - t_setup
+        bar = Progress(case.n_steps, f"{case.name}/schwarz", options.quiet)
+        status, error = "ok", None
+        t0 = time.perf_counter()
+        try:
+            if mode == "peer":
+                coupling.run_peer(case.n_steps, rec, bar)
+            else:
+                coupling.run_relay(case.n_steps, rec, bar)
+        except SolverFailure as err:
+            status, error = "failed", str(err)
+            log.error("%s", error)
+            try:  # keep what the surviving solver has committed
+                for k, ep in enumerate((fe, pd)):
+                    if not (isinstance(ep, ZmqEndpoint) and ep.process is not None and ep.process.poll() is not None):
+                        ep.timeout_s = 1.0
+                        h = ep.probe_history(coupling.rows_fetched[k])
+                        if len(h["t"]):
+                            coupling.histories[k].append(h)
+                            coupling.rows_fetched[k] += len(h["t"])
+            except SolverFailure:
+                pass
+        finally:
+            bar.close()
+        loop_seconds = time.perf_counter() - t0
+        res = rec.collect(coupling.merged_histories())
+        iters = np.array([r[1] for r in coupling.rows]) if coupling.rows else np.zeros(1)
+        extra = {
+            "loop_seconds": loop_seconds,
+            "setup_seconds": setup_seconds,
+            "transport": fe.transport,
+            "schwarz_mode": mode,
+            "schwarz_variant": "jacobi (exact, one exchange per step)" if mode == "peer" else cfg.variant,
+            "gamma1_layers": len(pi.layers[coupling.pd_in].nodes),
+            "gamma2_layers": len(fi.layers[coupling.fe_in].nodes),
+            "iterations_mean": float(iters.mean()),
+            "iterations_max": int(iters.max()),
+            "last_committed_step": int(coupling.committed),
+            "_files": {"iterations.log": coupling.iteration_log(mode)},
+        }
+        return res, extra, coupling.zone, status, error
+    finally:
+        for ep in (fe, pd):
+            if isinstance(ep, ZmqEndpoint):
+                if any(la.name == ep.name for la in launched) and ep.process.poll() is None:
+                    ep.shutdown(timeout_s=1.0)
+                ep.close()
+        for la in launched:
+            la.stop(grace=2.0)
