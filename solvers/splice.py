@@ -41,10 +41,12 @@ Variants (``case.splice.variant``):
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
+import scipy.sparse.linalg as spla
 
 from cases.schema import Case
 from solvers.factory import end_drive, fe_lattice, initial_displacement, pd_lattice
@@ -195,6 +197,41 @@ def splice_matrices(case: Case, variant: str | None = None, fe_volume: str | Non
     return np.concatenate([m_fe, m_pd]), K, lay
 
 
+def top_eigenvalues(mass: np.ndarray, stiffness: sp.spmatrix, free: np.ndarray, k: int = 4) -> np.ndarray:
+    """The ``k`` eigenvalues (1/s^2) of M^-1 K (free nodes) nearest its Gershgorin bound, largest first.
+
+    Shift-invert Arnoldi about sigma = (1 + 1e-6) * max_i sum_j |K_ij| / m_i. Every eigenvalue
+    lies in the Gershgorin disc |lambda| <= that bound, so for a real spectrum the eigenvalue
+    nearest sigma is the largest one. One sparse LU of the banded operator: milliseconds where
+    plain Arnoldi on the clustered top of the PD band takes minutes (10^4 nodes).
+    """
+    idx = np.flatnonzero(free)
+    a = (sp.diags(1.0 / mass[idx]) @ sp.csr_matrix(stiffness)[idx][:, idx]).tocsc()
+    bound = float(np.max(np.asarray(abs(a).sum(axis=1)).ravel()))
+    k = min(k, idx.size - 2)
+    if k < 1:
+        vals = np.linalg.eigvals(a.toarray())
+    else:
+        vals = spla.eigs(a, k=k, sigma=bound * (1 + 1e-6), which="LM", return_eigenvectors=False, tol=1e-12)
+    return vals[np.argsort(-vals.real)]
+
+
+def splice_critical_time_step(mass: np.ndarray, stiffness: sp.spmatrix, free: np.ndarray) -> float:
+    """Critical time step (s) 2 / sqrt(lambda_max) of central differences on the non-symmetric splice operator.
+
+    Raises ValueError when the top eigenvalues of M^-1 K are not real: a complex pair makes
+    central differences grow for every dt.
+    """
+    vals = top_eigenvalues(mass, stiffness, free)
+    lam = vals[0]
+    if np.any(np.abs(vals.imag) > 1e-8 * abs(lam)) or lam.real <= 0:
+        raise ValueError(
+            f"splice: M^-1 K has non-real or non-positive top eigenvalues {vals}; central differences are "
+            "unstable for every time step"
+        )
+    return 2.0 / math.sqrt(lam.real)
+
+
 def build_splice(case: Case, dt: float | None = None) -> LinearExplicitSolver:
     """Monolithic splice solver for ``case``: FE node x = 0 fixed, drive and probe on the PD node x = L.
 
@@ -205,6 +242,10 @@ def build_splice(case: Case, dt: float | None = None) -> LinearExplicitSolver:
     x = lay.x
     n_fe = lay.n_fe
     tip = x.size - 1
+    free = np.ones(x.size, dtype=bool)
+    free[0] = False
+    if case.loading.drive is not None:
+        free[tip] = False
     solver = LinearExplicitSolver(
         kind="splice",
         name=f"splice-{case.splice.variant}",
@@ -217,6 +258,7 @@ def build_splice(case: Case, dt: float | None = None) -> LinearExplicitSolver:
         u0=initial_displacement(case, x),
         probes=[tip],
         subdomains={"fe": ("fe", np.arange(n_fe)), "pd": ("pd", np.arange(n_fe, x.size))},
+        dt_critical=splice_critical_time_step(mass, K, free),
     )
     solver.coupling_zone = (lay.x_b - lay.delta, lay.x_b + lay.delta)
     solver.layout = lay
