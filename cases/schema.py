@@ -149,6 +149,9 @@ class SpliceCfg(_Strict):
     """Splice coupling (paper Sect. 3.3)."""
 
     variant: Literal["nonsymmetric", "symmetric"] = "nonsymmetric"
+    fe_volume: Literal["tributary", "interpolated"] = Field(
+        "tributary", description="volume an FE node carries in a PD bond (see docs/splice.md)"
+    )
 
 
 class Case(_Strict):
