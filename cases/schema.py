@@ -110,7 +110,7 @@ class SchwarzCfg(_Strict):
             "'free': both models evolve the overlap independently (unstable with explicit time stepping, SPEC)"
         ),
     )
-    eps: float = Field(1e-12, gt=0, description="convergence tolerance on the interface residual (m)")
+    eps: float = Field(1e-12, ge=0, description="convergence tolerance on the interface residual (m, or relative); 0: exact fixed point")
     convergence: Literal["absolute", "relative"] = "absolute"
     max_iterations: int = Field(50, ge=1)
     relaxation: Literal["constant", "aitken"] = "constant"

@@ -38,8 +38,8 @@ def layer_nodes(gamma: GammaSpec, dx: float, delta: float) -> int:
 def _bracketing(x_source: np.ndarray, x_points: np.ndarray) -> np.ndarray:
     """Indices of the source nodes whose elements contain ``x_points`` (for linear interpolation)."""
     tol = 1e-9 * (x_source[-1] - x_source[0] + 1.0)
-    lo = np.searchsorted(x_source, x_points.min() - tol, side="right") - 1
-    hi = np.searchsorted(x_source, x_points.max() + tol, side="left")
+    lo = np.searchsorted(x_source, x_points.min() + tol, side="right") - 1  # last node <= min
+    hi = np.searchsorted(x_source, x_points.max() - tol, side="left")  # first node >= max
     return np.arange(max(lo, 0), min(hi, x_source.size - 1) + 1)
 
 

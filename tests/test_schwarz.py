@@ -1,0 +1,158 @@
+"""Schwarz coupling: one loop over two transports, SPEC's cases 1-5, overlap stability, implicit FE."""
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from cases import load_case
+from coupling_manager.analysis import effective_operator, growth_rate
+from coupling_manager.endpoints import InprocEndpoint
+from coupling_manager.runner import RunOptions, run_case
+from coupling_manager.schwarz import SchwarzCoupling
+from coupling_manager.results import read_result, read_metrics
+from solvers.factory import build_fe, build_pd
+
+# 3 ms: the first wave from the free end crosses x_I = 0.5 m at 1.4 ms and comes back
+SHORT = ["time.t_end=3e-3", "time.snapshot_times=[1.5e-3, 3e-3]", "metrics.tip_windows=[]"]
+
+
+def _same(a: dict, b: dict, keys=("tip_u", "snap_fe", "snap_pd", "energy")):
+    for k in keys:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+def test_zeromq_run_equals_inproc_run_bit_for_bit(tmp_path):
+    case = load_case("free_vibration", SHORT)
+    m_zmq = run_case(case, "schwarz", tmp_path / "zmq", RunOptions(quiet=True))
+    m_in = run_case(case, "schwarz", tmp_path / "inproc", RunOptions(quiet=True, transport="inproc"))
+    assert m_zmq["transport"] == "zmq" and m_in["transport"] == "inproc"
+    assert m_zmq["schwarz_mode"] == m_in["schwarz_mode"] == "peer"
+    _same(read_result(tmp_path / "zmq"), read_result(tmp_path / "inproc"))
+    assert (tmp_path / "zmq" / "iterations.log").is_file()
+
+
+def test_relayed_iterations_over_zeromq_equal_the_direct_path(tmp_path):
+    """Manager-carried Gauss-Seidel (2 sweeps, second residual exactly 0) == one direct exchange."""
+    # interface at 0.9 m: the released end's wave crosses it after 0.28 ms
+    case = load_case("free_vibration", ["time.t_end=6e-4", "time.snapshot_times=[6e-4]", "metrics.tip_windows=[]",
+                                        "coupling.x_interface=0.9", "schwarz.eps=0"])
+    run_case(case, "schwarz", tmp_path / "peer", RunOptions(quiet=True, transport="inproc"))
+    m = run_case(case, "schwarz", tmp_path / "relay", RunOptions(quiet=True, extra={"schwarz_mode": "relay"}))
+    assert m["schwarz_mode"] == "relay" and m["iterations_max"] == 2
+    _same(read_result(tmp_path / "peer"), read_result(tmp_path / "relay"))
+    log = (tmp_path / "relay" / "iterations.log").read_text().splitlines()
+    rows = [line.split() for line in log if line.strip() and not line.startswith("#") and not line.lstrip().startswith("TimeStep")]
+    assert len(rows) == case.n_steps
+    assert all(float(r[2]) == 0.0 for r in rows)  # converged residual of every step
+    jac = run_case(case, "schwarz", tmp_path / "jacobi", RunOptions(quiet=True, transport="inproc", extra={"schwarz_mode": "relay"}))
+    assert jac["iterations_max"] == 2
+
+
+@pytest.fixture(scope="module")
+def five_cases(tmp_path_factory):
+    """SPEC cases 1-5 on case 1 up to 6 ms (covers the 5.0 and 5.6 ms windows)."""
+    out = {}
+    base = tmp_path_factory.mktemp("cases")
+    for c in range(1, 6):
+        case = load_case("free_vibration", ["time.t_end=6e-3", "time.snapshot_times=[6e-3]", f"schwarz.config_case={c}"])
+        out[c] = (run_case(case, "schwarz", base / f"c{c}", RunOptions(quiet=True, transport="inproc")), read_result(base / f"c{c}"))
+    return out
+
+
+def test_cases_1_and_2_are_non_physical_and_3_to_5_follow_pd(five_cases):
+    # measured: cases 1, 2: 10.0 % of u0; cases 3-5: 0.19 % (FE mesh dispersion in the left half)
+    for c in (1, 2):
+        assert five_cases[c][0]["tip_error"] > 0.05
+    for c in (3, 4, 5):
+        assert five_cases[c][0]["tip_error"] < 0.005
+        assert five_cases[c][0]["tip_error_5ms"] < 5e-4
+    # SPEC: without free overlap, Gamma thickness beyond the stencils' reach changes nothing
+    np.testing.assert_allclose(five_cases[3][1]["tip_u"], five_cases[5][1]["tip_u"], atol=1e-15)
+    np.testing.assert_array_equal(five_cases[3][1]["tip_u"], five_cases[4][1]["tip_u"])
+    np.testing.assert_array_equal(five_cases[1][1]["tip_u"], five_cases[2][1]["tip_u"])
+
+
+def _coupling(case):
+    fe, pd = build_fe(case, "schwarz"), build_pd(case, "schwarz")
+    import logging
+
+    return SchwarzCoupling(case, InprocEndpoint(fe, "fe"), InprocEndpoint(pd, "pd"), fe.describe(), pd.describe(), logging.getLogger("t")), fe, pd
+
+
+@pytest.mark.parametrize("mode,unstable", [("free", True), ("owned", False)])
+def test_overlap_spectrum(mode, unstable):
+    """A free overlap of two different operators has complex eigenvalues (growth for every dt);
+    the owned overlap (one dynamic state per node) has a real spectrum."""
+    case = load_case("free_vibration", ["fe.dx=5e-3", "pd.dx=5e-3", "time.dt=1e-6", "schwarz.overlap=0.03", f"schwarz.overlap_mode='{mode}'"])
+    c, fe, pd = _coupling(case)
+    a = effective_operator(fe, pd, c.w_fe, c.w_pd, c.fe_in, c.fe_out, c.pd_in, c.pd_out)
+    g = growth_rate(a)
+    c0 = np.sqrt(case.material.E / case.material.rho)
+    if unstable:
+        assert g > 1e-3 * c0 / case.pd_dx  # SPEC: roughly 0.005-0.015 c/dx
+    else:
+        assert g < 1e-6 * c0 / case.pd_dx
+
+
+def _energy_growth(tmp_path, mode, t_end):
+    case = load_case(
+        "free_vibration",
+        ["fe.dx=1e-3", "pd.dx=1e-3", "time.dt=1e-6", f"time.t_end={t_end}", "time.snapshot_times=[]",
+         "metrics.tip_windows=[]", "schwarz.overlap=0.01", f"schwarz.overlap_mode='{mode}'"],
+    )
+    run_case(case, "schwarz", tmp_path / mode, RunOptions(quiet=True, transport="inproc"))
+    e = read_result(tmp_path / mode)["energy"]
+    return float(np.max(np.abs(e)) / e[0]), read_metrics(tmp_path / mode)
+
+
+def test_extra_overlap_is_stable_over_25_ms_and_free_overlap_is_not(tmp_path):
+    grow_owned, m = _energy_growth(tmp_path, "owned", 25e-3)
+    # the summed subdomain energies count the layers twice, so they wobble by ~1 % (measured 1.2 %)
+    assert m["status"] == "ok" and grow_owned < 1.05
+    assert m["tip_error"] < 0.01
+    grow_free, _ = _energy_growth(tmp_path, "free", 25e-3)
+    assert grow_free > 10  # the grid-scale mode of the free overlap blows up
+
+
+def test_implicit_fe_converges_within_eps_and_aitken_beats_constant_relaxation(tmp_path):
+    base = ["time.t_end=3e-3", "time.snapshot_times=[3e-3]", "metrics.tip_windows=[]", "schwarz.fe_integrator='newmark'", "schwarz.eps=1e-13"]
+    runs = {}
+    for name, extra in (("const", ["schwarz.omega=0.5"]), ("aitken", ["schwarz.omega=0.5", "schwarz.relaxation='aitken'"])):
+        case = load_case("free_vibration", base + extra)
+        runs[name] = run_case(case, "schwarz", tmp_path / name, RunOptions(quiet=True, transport="inproc"))
+        rows = [r.split() for r in (tmp_path / name / "iterations.log").read_text().splitlines() if r.strip() and r.split()[0].isdigit()]
+        assert max(float(r[2]) for r in rows) <= 1e-13  # every step converged within eps
+        assert runs[name]["tip_error"] < 0.005
+    # measured: constant 0.5 -> 11.5 iterations per step, Aitken -> 2.3
+    assert runs["aitken"]["iterations_mean"] < 0.5 * runs["const"]["iterations_mean"]
+    assert runs["const"]["schwarz_mode"] == "relay"
+
+
+def test_case2_wave_crosses_the_interface(tmp_path):
+    case = load_case("wave_propagation")
+    m = run_case(case, "schwarz", tmp_path / "w", RunOptions(quiet=True, transport="inproc"))
+    assert m["status"] == "ok"
+    # the reflection from the FE|PD interface, measured in PD right of the coupling zone
+    assert m["reflected_amplitude_R"] < 0.05 * 1e-4
+    assert np.isfinite(m["transmitted_error"])
+
+
+def test_no_launched_process_outlives_the_run(tmp_path):
+    case = load_case("free_vibration", ["time.t_end=3e-4", "time.snapshot_times=[]"])
+    run_case(case, "schwarz", tmp_path / "r", RunOptions(quiet=True))
+    me = str(os.getpid())
+    left = []
+    for pid in os.listdir("/proc"):
+        if pid.isdigit():
+            try:
+                cmd = open(f"/proc/{pid}/cmdline", "rb").read().split(b"\0")
+            except OSError:
+                continue
+            if b"--parent-pid" in cmd and cmd[cmd.index(b"--parent-pid") + 1].decode() == me:
+                state = open(f"/proc/{pid}/stat").read().split()[2]
+                if state != "Z":
+                    left.append(pid)
+    assert not left
+    assert json.loads((tmp_path / "r" / "metrics.json").read_text())["status"] == "ok"
