@@ -109,14 +109,12 @@ def splice_layout(case: Case) -> SpliceLayout:
     return SpliceLayout(x_fe, x_pd, dx, delta, h_c, x_b, trib_lo, trib_hi)
 
 
-def fe_bond_volumes(lay: SpliceLayout, A: float, fe_volume: str = "tributary") -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """PD-FE bonds as arrays (PD local index i, FE index j, length |x_j - x_i| (m), weight W_ij (m^3)).
+def fe_bond_volumes(lay: SpliceLayout, A: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """PD-FE bonds with tributary volumes: (PD local index i, FE index j, |x_j - x_i| (m), V_ij (m^3)).
 
-    The bond force on PD node i is c V_i W_ij (u_j - u_i) / |x_j - x_i| (N) summed over the
-    returned pairs; W_ij is the FE volume carried in the bond (``tributary``: A |T_j ∩ [x_i -
-    delta, x_b]|; ``interpolated``: sum over virtual lattice points v of beta_iv A dx N_vj with
-    the bond length of the virtual point folded in so that the same formula holds, see
-    :func:`pd_fe_block`). Vectorised over the few PD nodes within delta of x_b.
+    V_ij = A |T_j ∩ [x_i - delta, x_b]|, the part of FE node j's tributary length inside PD node
+    i's horizon; the bond force on PD node i is c V_i V_ij (u_j - u_i) / |x_j - x_i| (N).
+    Vectorised over the few PD nodes within delta of x_b and the FE nodes they reach.
     """
     delta = lay.delta
     near_pd = np.flatnonzero(lay.x_pd - delta < lay.x_b)
@@ -130,11 +128,13 @@ def fe_bond_volumes(lay: SpliceLayout, A: float, fe_volume: str = "tributary") -
     return i, j, np.abs(lay.x_fe[j] - lay.x_pd[i]), w[ii, jj]
 
 
-def pd_fe_block(lay: SpliceLayout, E: float, A: float, fe_volume: str = "tributary") -> tuple[sp.csr_matrix, np.ndarray]:
-    """The PD-row coupling to FE nodes: C (n_pd x n_fe, N/m) and the diagonal addition d (n_pd, N/m).
+def pd_fe_block(lay: SpliceLayout, E: float, A: float, fe_volume: str = "tributary") -> tuple[sp.csr_matrix, sp.csr_matrix, np.ndarray]:
+    """Bonds of the PD rows into the FE part: C_f (n_pd x n_fe), C_p (n_pd x n_pd) and diagonal d (n_pd), all N/m.
 
-    Force on PD node i from its FE bonds: f_i = sum_j C_ij u_j - d_i u_i, i.e. K_pf = -C and
-    d is added to K_pp's diagonal. ``fe_volume`` picks the FE node volume (module docstring).
+    Force on PD node i from its bonds into the FE part: f_i = sum_j C_f[i, j] u_j + sum_k
+    C_p[i, k] u_k - d_i u_i, so K_pf = -C_f and K_pp gets C_p and d added. C_p is zero except for
+    ``interpolated`` when a virtual point falls inside the coupled element (h_c > dx_PD), whose
+    displacement then interpolates between x_F and the first PD node.
     """
     c = micromodulus(E, A, lay.delta)
     V = A * lay.dx_pd
@@ -144,7 +144,7 @@ def pd_fe_block(lay: SpliceLayout, E: float, A: float, fe_volume: str = "tributa
         k = c * V * w / d
         C = sp.csr_matrix((k, (i, j)), shape=(n_pd, n_fe))
         diag = np.bincount(i, weights=k, minlength=n_pd)
-        return C, diag
+        return C, sp.csr_matrix((n_pd, n_pd)), diag
     if fe_volume == "interpolated":
         dx, delta = lay.dx_pd, lay.delta
         m = np.arange(1, int(np.ceil(delta / dx + 0.5)) + 1)
@@ -156,10 +156,13 @@ def pd_fe_block(lay: SpliceLayout, E: float, A: float, fe_volume: str = "tributa
         rows = np.repeat(near_pd, xv.size)
         cols = np.tile(np.arange(xv.size), near_pd.size)
         Kv = sp.csr_matrix((kv.ravel(), (rows, cols)), shape=(n_pd, xv.size))
-        C = sp.csr_matrix(Kv @ element_interpolation(lay.x_fe, xv))  # u_v = N u_FE
+        # u_v = N [u_FE, u_P]: FE elements plus the coupled element x_F -> x_P
+        N = element_interpolation(np.append(lay.x_fe, lay.x_pd[0]), xv)
+        CN = sp.csr_matrix(Kv @ N)
+        C_p = sp.csr_matrix((np.asarray(CN[:, n_fe].todense()).ravel(), (np.arange(n_pd), np.zeros(n_pd, dtype=int))), shape=(n_pd, n_pd))
         diag = np.zeros(n_pd)
         diag[near_pd] = kv.sum(axis=1)
-        return C, diag
+        return sp.csr_matrix(CN[:, :n_fe]), C_p, diag
     raise ValueError(f"splice.fe_volume = {fe_volume!r} is not valid; valid: {', '.join(FE_VOLUMES)}")
 
 
@@ -170,7 +173,7 @@ def splice_matrices(case: Case, variant: str | None = None, fe_volume: str | Non
     rows F+1.. are PD rows (bonds to PD nodes and to FE nodes inside the horizon).
     """
     variant = variant or case.splice.variant
-    fe_volume = fe_volume or getattr(case.splice, "fe_volume", "tributary")
+    fe_volume = fe_volume or case.splice.fe_volume
     if variant not in VARIANTS:
         raise ValueError(f"splice.variant = {variant!r} is not valid; valid: {', '.join(VARIANTS)}")
     E, A, rho = case.material.E, case.geometry.A, case.material.rho
@@ -182,8 +185,8 @@ def splice_matrices(case: Case, variant: str | None = None, fe_volume: str | Non
     m_pd = np.full(n_pd, rho * A * lay.dx_pd)
     bonds = find_bonds(lay.x_pd, np.full(n_pd, lay.dx_pd), lay.delta, case.pd.partial_volumes)
     k_pp = bond_stiffness(bonds, np.full(n_pd, A * lay.dx_pd), micromodulus(E, A, lay.delta), n_pd)
-    C, diag = pd_fe_block(lay, E, A, fe_volume)
-    k_pp = k_pp + sp.diags(diag)
+    C, C_p, diag = pd_fe_block(lay, E, A, fe_volume)
+    k_pp = k_pp + sp.diags(diag) - C_p
     k_pf = -C
     if variant == "nonsymmetric":
         kc = E * A / lay.h_c  # coupled element, FE row F only
@@ -263,3 +266,32 @@ def build_splice(case: Case, dt: float | None = None) -> LinearExplicitSolver:
     solver.coupling_zone = (lay.x_b - lay.delta, lay.x_b + lay.delta)
     solver.layout = lay
     return solver
+
+
+def reflection_estimate(case: Case) -> dict[str, float]:
+    """Impedance-mismatch estimate of the reflected amplitude R (m) at the drive frequency of ``case``.
+
+    At the drive's omega (rad/s) the lumped FE chain (spacing fe_dx) and the discrete PD grid
+    (pd_dx, delta) carry waves of phase velocity v_FE and v_PD (m/s, from their discrete
+    dispersion relations, solvers.dispersion). Treating each as a local medium of impedance
+    rho A v, a wave crossing from PD into FE reflects with r = |v_FE - v_PD| / (v_FE + v_PD), so
+    R_est = A1 r (A1 the drive amplitude; the offset c1 is a k -> 0 wave that does not reflect).
+    """
+    from scipy.optimize import brentq
+
+    from solvers.dispersion import fe_omega_discrete, pd_omega_discrete
+
+    d = case.loading.drive
+    if d is None:
+        raise ValueError("reflection_estimate needs a case with loading.drive")
+    E, rho, w = case.material.E, case.material.rho, d.omega
+    h, dx, delta = case.fe_dx, case.pd_dx, case.delta
+
+    def k_of(fun, k_max: float) -> float:
+        return brentq(lambda k: float(fun(k)) - w, 1e-9 * k_max, k_max)
+
+    k_fe = k_of(lambda k: fe_omega_discrete(np.array(k), h, E, rho), np.pi / h)
+    k_pd = k_of(lambda k: pd_omega_discrete(np.array(k), dx, delta, E, rho, case.pd.partial_volumes), 0.5 * np.pi / dx)
+    v_fe, v_pd = w / k_fe, w / k_pd
+    r = abs(v_fe - v_pd) / (v_fe + v_pd)
+    return {"v_fe": v_fe, "v_pd": v_pd, "r": r, "R_estimate": abs(d.amplitude) * r}
