@@ -42,6 +42,10 @@ class Launched:
         """SIGTERM, then SIGKILL after ``grace`` seconds."""
         p = self.process
         if p.poll() is None:
+            if grace <= 0:
+                p.kill()
+                p.wait(5)
+                return
             p.terminate()
             try:
                 p.wait(grace)

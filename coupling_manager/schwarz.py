@@ -170,7 +170,7 @@ class SchwarzCoupling:
                 nxt = rec.next_snapshot_step()
             if progress is not None and n % 500 == 0:
                 progress.update(500)
-            if time.monotonic() - last_fetch > 2.0:
+            if time.monotonic() - last_fetch > 0.5:
                 self.fetch_history()
                 last_fetch = time.monotonic()
         self.fetch_history()
@@ -222,7 +222,15 @@ class SchwarzCoupling:
             ready = dict(poller.poll(100))
             for k, ep in list(pending.items()):
                 if ep.sock in ready:
-                    ep.run_recv(1.0)
+                    try:
+                        ep.run_recv(1.0)
+                    except SolverFailure as err:
+                        if "[peer_timeout]" in str(err):  # the other solver went silent: blame it
+                            other = self.pd if ep is self.fe else self.fe
+                            dead = other.process is not None and other.process.poll() is not None
+                            what = f"process exited with code {other.process.returncode}" if dead else "stopped answering (hung?)"
+                            raise SolverFailure(other.name, f"{what}: its peer {ep.name!r} reports: {err}", err.step or first, 1) from None
+                        raise
                     del pending[k]
             for k, ep in pending.items():
                 if ep.process is not None and ep.process.poll() is not None:
@@ -259,8 +267,8 @@ class SchwarzCoupling:
                 progress.update(m)
             n += m
             chunk = int(min(20000, max(16, 0.25 / max(per_step, 1e-7))))
-            if zmq_mode and time.monotonic() - last_fetch > 2.0:
-                self.fetch_history()
+            if zmq_mode and time.monotonic() - last_fetch > 0.5:
+                self.fetch_history()  # a few ms; what a dying solver committed is kept
                 last_fetch = time.monotonic()
         self.fetch_history()
 
@@ -303,6 +311,7 @@ def run_schwarz(case: Case, options, log: logging.Logger):
     cfg = case.schwarz
     workdir = Path(tempfile.mkdtemp(prefix="pdfe-schwarz-"))
     launched: list[Launched] = []
+    failed: set[str] = set()
     fe = pd = None
     t_setup = time.perf_counter()
     try:
@@ -323,7 +332,7 @@ def run_schwarz(case: Case, options, log: logging.Logger):
             mode, "jacobi (exact)" if mode == "peer" else cfg.variant,
         )
         if mode == "peer":
-            coupling.setup_peer(peer_timeout_s=options.extra.get("peer_timeout_s", 5.0))
+            coupling.setup_peer(peer_timeout_s=options.extra.get("peer_timeout_s", 3.0))
         rec = Recorder(case, [fe, pd])
         setup_seconds = time.perf_counter() - t_setup
         bar = Progress(case.n_steps, f"{case.name}/schwarz", options.quiet)
@@ -336,10 +345,14 @@ def run_schwarz(case: Case, options, log: logging.Logger):
                 coupling.run_relay(case.n_steps, rec, bar)
         except SolverFailure as err:
             status, error = "failed", str(err)
+            failed.add(err.solver)
             log.error("%s", error)
+            for la in launched:  # a failed solver is not waited on any more
+                if la.name in failed:
+                    la.stop(grace=0.0)
             try:  # keep what the surviving solver has committed
                 for k, ep in enumerate((fe, pd)):
-                    if not (isinstance(ep, ZmqEndpoint) and ep.process is not None and ep.process.poll() is not None):
+                    if ep.name not in failed and not (isinstance(ep, ZmqEndpoint) and ep.process is not None and ep.process.poll() is not None):
                         ep.timeout_s = 1.0
                         h = ep.probe_history(coupling.rows_fetched[k])
                         if len(h["t"]):
@@ -369,8 +382,8 @@ def run_schwarz(case: Case, options, log: logging.Logger):
     finally:
         for ep in (fe, pd):
             if isinstance(ep, ZmqEndpoint):
-                if any(la.name == ep.name for la in launched) and ep.process.poll() is None:
+                if ep.name not in failed and any(la.name == ep.name for la in launched) and ep.process.poll() is None:
                     ep.shutdown(timeout_s=1.0)
                 ep.close()
         for la in launched:
-            la.stop(grace=2.0)
+            la.stop(grace=0.0 if la.name in failed else 2.0)

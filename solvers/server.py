@@ -17,6 +17,7 @@ import os
 import signal
 import time
 
+import msgpack
 import numpy as np
 import zmq
 
@@ -135,7 +136,10 @@ class SolverServer:
             req = validate(model, header)
             key = (req.op, req.step, req.iter)
             if req.op in MUTATING and key == self._cache_key and self._cache_reply is not None:
-                return self._cache_reply, False  # repeated request: never execute twice
+                # repeated request (a client that lost the reply): answer again, never execute twice
+                head = msgpack.unpackb(self._cache_reply[0])
+                head["id"] = req.id
+                return [msgpack.packb(head, use_bin_type=True), *self._cache_reply[1:]], False
             if req.op != "hello" and not self.ready:
                 raise _Fail("not_ready", f"{req.op!r} before the handshake: send 'hello' first")
             reply_frames, stop = getattr(self, f"_op_{req.op}")(req, arrays)
