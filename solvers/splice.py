@@ -200,19 +200,20 @@ def splice_matrices(case: Case, variant: str | None = None, fe_volume: str | Non
     return np.concatenate([m_fe, m_pd]), K, lay
 
 
-def top_eigenvalues(mass: np.ndarray, stiffness: sp.spmatrix, free: np.ndarray, k: int = 4) -> np.ndarray:
+def top_eigenvalues(mass: np.ndarray, stiffness: sp.spmatrix, free: np.ndarray, k: int = 1) -> np.ndarray:
     """The ``k`` eigenvalues (1/s^2) of M^-1 K (free nodes) nearest its Gershgorin bound, largest first.
 
     Shift-invert Arnoldi about sigma = (1 + 1e-6) * max_i sum_j |K_ij| / m_i. Every eigenvalue
     lies in the Gershgorin disc |lambda| <= that bound, so for a real spectrum the eigenvalue
     nearest sigma is the largest one. One sparse LU of the banded operator: milliseconds where
-    plain Arnoldi on the clustered top of the PD band takes minutes (10^4 nodes).
+    plain Arnoldi on the clustered top of the PD band takes minutes (10^4 nodes). Keep k = 1
+    unless needed: the top eigenvalue is often an isolated interface mode and asking for more
+    makes ARPACK resolve the clustered band below it (seconds instead of milliseconds).
     """
     idx = np.flatnonzero(free)
     a = (sp.diags(1.0 / mass[idx]) @ sp.csr_matrix(stiffness)[idx][:, idx]).tocsc()
     bound = float(np.max(np.asarray(abs(a).sum(axis=1)).ravel()))
-    k = min(k, idx.size - 2)
-    if k < 1:
+    if idx.size < 8:
         vals = np.linalg.eigvals(a.toarray())
     else:
         vals = spla.eigs(a, k=k, sigma=bound * (1 + 1e-6), which="LM", return_eigenvectors=False, tol=1e-12)
