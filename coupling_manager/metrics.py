@@ -63,6 +63,9 @@ def wave_metrics(
     """Reflected amplitude R (PD nodes right of the coupling zone) and transmitted error (FE nodes left of it)."""
     t_r = case.metrics.reflection_time or case.time.t_end
     out: dict[str, float] = {}
+    snaps = np.asarray(result.get("snapshot_t", []))
+    if snaps.size == 0 or np.min(np.abs(snaps - t_r)) > case.time.dt:
+        return out  # no snapshot at the metric time: nothing to measure
     if "x_pd" in result:
         x, u = snapshot_at(result, "pd", t_r)
         xr, ur = snapshot_at(pd_ref, "pd", t_r)
