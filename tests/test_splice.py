@@ -262,3 +262,35 @@ def test_case2_mesh_refinement_full(tmp_path, dx, R_expected):
     """Paper Figs. 14-15: R at equal spacing on the 5 m bar; second order in dx (impedance mismatch)."""
     case, met = _run(tmp_path, "wave_propagation", [f"fe.dx={dx}", f"pd.dx={dx}"])
     assert met["reflected_amplitude_R"] == pytest.approx(R_expected, rel=1e-2)
+
+
+@pytest.mark.parametrize(
+    "overrides,R_expected",
+    [
+        (["splice.variant=symmetric", "fe.dx=1e-3", "pd.dx=1e-3"], 2.234e-6),
+        (["splice.variant=symmetric", "fe.dx=5e-4", "pd.dx=5e-4"], 1.055e-6),
+        (["splice.fe_volume=interpolated"], 3.432e-6),
+        ([], 2.557e-6),
+    ],
+    ids=["symmetric-1e-3", "symmetric-5e-4", "interpolated-default-grids", "tributary-default-grids"],
+)
+def test_case2_R_other_choices_reduced(tmp_path, overrides, R_expected):
+    """Symmetric variant: ghost forces make R ~10x larger and only first order in dx; interpolated FE volume is worse off-lattice."""
+    case, met = _run(tmp_path, "wave_propagation", REDUCED2 + overrides)
+    assert met["reflected_amplitude_R"] == pytest.approx(R_expected, rel=1e-3)
+
+
+def test_top_mode_is_an_interface_mode():
+    """Case 1: the eigenvector of the largest eigenvalue (which sets dt_critical) lives within 3 delta of the first PD node."""
+    case = load_case("free_vibration")
+    m, K, lay = splice_matrices(case)
+    free = np.ones(m.size, dtype=bool)
+    free[0] = False
+    idx = np.flatnonzero(free)
+    a = (sp.diags(1 / m[idx]) @ K.tocsr()[idx][:, idx]).tocsc()
+    bound = float(np.max(np.asarray(abs(a).sum(axis=1)).ravel()))
+    val, vec = spla.eigs(a, k=1, sigma=bound * (1 + 1e-6))
+    w = np.abs(vec[:, 0])
+    x = lay.x[idx]
+    assert abs(val[0].imag) <= 1e-9 * val[0].real
+    assert np.all(np.abs(x[w > 1e-3 * w.max()] - lay.x_pd[0]) < 3 * case.delta)
