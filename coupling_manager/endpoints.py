@@ -46,8 +46,10 @@ class InprocEndpoint:
     def describe(self) -> SolverInfo:
         return self.solver.describe()
 
-    def advance_send(self, step: int, it: int, inputs: dict[str, np.ndarray], outputs: list[str]) -> None:
+    def advance_send(self, step: int, it: int, inputs: dict[str, np.ndarray], outputs: list[str], commit_step: int | None = None) -> None:
         s = self.solver
+        if commit_step is not None:
+            s.commit()
         for k, v in inputs.items():
             s.set_interface(k, v)
         s.step()
@@ -135,8 +137,8 @@ class ZmqEndpoint:
     def describe(self) -> SolverInfo:
         return self.info
 
-    def advance_send(self, step: int, it: int, inputs: dict[str, np.ndarray], outputs: list[str]) -> None:
-        self.send(m.AdvanceRequest(id=self._id(), step=step, iter=it, outputs=outputs), inputs)
+    def advance_send(self, step: int, it: int, inputs: dict[str, np.ndarray], outputs: list[str], commit_step: int | None = None) -> None:
+        self.send(m.AdvanceRequest(id=self._id(), step=step, iter=it, outputs=outputs, commit_step=commit_step), inputs)
 
     def advance_recv(self, step: int, it: int) -> dict[str, np.ndarray]:
         return self.recv(m.AdvanceReply)[1]

@@ -126,24 +126,29 @@ class SchwarzCoupling:
         jacobi = cfg.variant == "jacobi"
         nxt = rec.next_snapshot_step()
         last_fetch = time.monotonic()
+        pending = None  # a converged step whose commit rides on the next step's first advance
         for n in range(1, n_steps + 1):
             relax.reset()
             res = math.inf
             for k in range(1, cfg.max_iterations + 1):
+                cs = pending if k == 1 else None
                 if jacobi:
-                    fe.advance_send(n, k, {self.fe_in: g2}, [self.fe_out])
-                    pd.advance_send(n, k, {self.pd_in: g1}, [self.pd_out])
+                    fe.advance_send(n, k, {self.fe_in: g2}, [self.fe_out], cs)
+                    pd.advance_send(n, k, {self.pd_in: g1}, [self.pd_out], cs)
                     f_out = fe.advance_recv(n, k)[self.fe_out]
                     p_out = pd.advance_recv(n, k)[self.pd_out]
                     g_old = np.concatenate([g1, g2])
                     g_new = np.concatenate([map_interface(self.w_pd, f_out), map_interface(self.w_fe, p_out)])
                 else:
-                    fe.advance_send(n, k, {self.fe_in: g2}, [self.fe_out])
+                    fe.advance_send(n, k, {self.fe_in: g2}, [self.fe_out], cs)
                     f_out = fe.advance_recv(n, k)[self.fe_out]
                     g1 = map_interface(self.w_pd, f_out)
-                    pd.advance_send(n, k, {self.pd_in: g1}, [self.pd_out])
+                    pd.advance_send(n, k, {self.pd_in: g1}, [self.pd_out], cs)
                     p_out = pd.advance_recv(n, k)[self.pd_out]
                     g_old, g_new = g2, map_interface(self.w_fe, p_out)
+                if k == 1 and pending is not None:
+                    self.committed = pending
+                    pending = None
                 r = g_new - g_old
                 res = float(np.max(np.abs(r))) if r.size else 0.0
                 if cfg.convergence == "relative":
@@ -160,20 +165,27 @@ class SchwarzCoupling:
                     "schwarz", f"no convergence after {cfg.max_iterations} iterations (residual {res:.3e} > eps = {cfg.eps:.3e})", n, cfg.max_iterations
                 )
             self.rows.append((n, k, res, relax.omega))
-            fe.commit_send(n)
-            pd.commit_send(n)
-            fe.commit_recv(n)
-            pd.commit_recv(n)
-            self.committed = n
-            if n == nxt:
-                rec.grab(n)
-                nxt = rec.next_snapshot_step()
+            pending = n
+            fetch = time.monotonic() - last_fetch > 0.5
+            if n == nxt or n == n_steps or fetch:  # commit now: fields and histories need it
+                self._commit_both(n)
+                pending = None
+                if n == nxt:
+                    rec.grab(n)
+                    nxt = rec.next_snapshot_step()
+                if fetch:
+                    self.fetch_history()
+                    last_fetch = time.monotonic()
             if progress is not None and n % 500 == 0:
                 progress.update(500)
-            if time.monotonic() - last_fetch > 0.5:
-                self.fetch_history()
-                last_fetch = time.monotonic()
         self.fetch_history()
+
+    def _commit_both(self, n: int) -> None:
+        self.fe.commit_send(n)
+        self.pd.commit_send(n)
+        self.fe.commit_recv(n)
+        self.pd.commit_recv(n)
+        self.committed = n
 
     # -- peer mode: the solvers exchange directly, the manager supervises in chunks ----------------
     def setup_peer(self, peer_timeout_s: float) -> None:

@@ -49,6 +49,9 @@ class AdvanceRequest(Request):
 
     op: Literal["advance"] = "advance"
     outputs: list[str] = Field(default_factory=list)
+    commit_step: int | None = Field(
+        None, ge=1, description="first commit the pending trial as this step (= step - 1): saves a round trip per step"
+    )
 
 
 class CommitRequest(Request):

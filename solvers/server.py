@@ -174,8 +174,14 @@ class SolverServer:
             raise _Fail("out_of_order_step", f"{req.op} for step {req.step}, but the last committed step is {self.committed}: expected step {self.committed + 1}")
 
     def _op_advance(self, req: m.AdvanceRequest, arrays):
-        self._expect_next(req)
         s = self.solver
+        if req.commit_step is not None:  # piggy-backed commit of the previous trial
+            if req.commit_step != self.committed + 1 or req.step != req.commit_step + 1:
+                raise _Fail("out_of_order_step", f"advance step {req.step} with commit_step {req.commit_step}, but the last committed step is {self.committed}")
+            s.commit()
+            self.committed += 1
+            self.trial = False
+        self._expect_next(req)
         for name, vals in arrays.items():
             try:
                 s.set_interface(name, vals)
