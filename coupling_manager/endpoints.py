@@ -41,7 +41,7 @@ class InprocEndpoint:
 
     def hello(self) -> tuple[SolverInfo, list[str]]:
         info = self.solver.describe()
-        return info, (["peer-explicit"] if info.explicit_interface else [])
+        return info, ["advance-commit"] + (["peer-explicit"] if info.explicit_interface else [])
 
     def describe(self) -> SolverInfo:
         return self.solver.describe()

@@ -114,7 +114,8 @@ class SchwarzCoupling:
         return [{k: v[:n] for k, v in h.items()} for h in out]
 
     # -- relay mode: the manager carries every iteration ------------------------------------------
-    def run_relay(self, n_steps: int, rec: Recorder, progress=None) -> None:
+    def run_relay(self, n_steps: int, rec: Recorder, progress=None, piggyback: bool = True) -> None:
+        """Manager-carried iterations; ``piggyback``: both solvers accept ``commit_step`` in advance."""
         cfg = self.case.schwarz
         fe, pd = self.fe, self.pd
         relax = make_relaxation(cfg.relaxation, cfg.omega)
@@ -167,15 +168,18 @@ class SchwarzCoupling:
             self.rows.append((n, k, res, relax.omega))
             pending = n
             fetch = time.monotonic() - last_fetch > 0.5
-            if n == nxt or n == n_steps or fetch:  # commit now: fields and histories need it
+            if not piggyback:
                 self._commit_both(n)
                 pending = None
-                if n == nxt:
-                    rec.grab(n)
-                    nxt = rec.next_snapshot_step()
-                if fetch:
-                    self.fetch_history()
-                    last_fetch = time.monotonic()
+            if pending is not None and (n == nxt or n == n_steps or fetch):  # fields and histories need it
+                self._commit_both(n)
+                pending = None
+            if n == nxt:
+                rec.grab(n)
+                nxt = rec.next_snapshot_step()
+            if fetch:
+                self.fetch_history()
+                last_fetch = time.monotonic()
             if progress is not None and n % 500 == 0:
                 progress.update(500)
         self.fetch_history()
@@ -354,7 +358,7 @@ def run_schwarz(case: Case, options, log: logging.Logger):
             if mode == "peer":
                 coupling.run_peer(case.n_steps, rec, bar)
             else:
-                coupling.run_relay(case.n_steps, rec, bar)
+                coupling.run_relay(case.n_steps, rec, bar, piggyback="advance-commit" in fcaps and "advance-commit" in pcaps)
         except SolverFailure as err:
             status, error = "failed", str(err)
             failed.add(err.solver)

@@ -27,7 +27,7 @@ class FrameError(ValueError):
 def encode(msg: BaseModel, arrays: dict[str, np.ndarray] | None = None) -> list[bytes | memoryview]:
     """Frames of ``msg`` with ``arrays`` attached (their shapes are written into ``msg.arrays``)."""
     arrays = arrays or {}
-    header = msg.model_dump(mode="json", exclude_defaults=False)
+    header = msg.model_dump(mode="json", exclude_none=True)  # optional fields left out when unset
     header["arrays"] = {k: list(np.shape(v)) for k, v in arrays.items()}
     frames: list[bytes | memoryview] = [msgpack.packb(header, use_bin_type=True)]
     for v in arrays.values():

@@ -166,7 +166,7 @@ class SolverServer:
             )
         self.ready = True
         info = self.solver.describe()
-        caps = ["peer-explicit"] if self.explicit else []
+        caps = ["advance-commit"] + (["peer-explicit"] if self.explicit else [])
         return encode(m.HelloReply(id=req.id, protocol_version=PROTOCOL_VERSION, info=info, capabilities=caps)), False
 
     def _expect_next(self, req) -> None:

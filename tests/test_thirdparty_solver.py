@@ -22,7 +22,9 @@ SERVER = Path(__file__).parent / "thirdparty" / "skfem_fe_server.py"
 # relay-driven third-party run and the peer-mode built-in run agree to round-off. With the case's
 # eps = 1e-12 the two differ by ~2e-12 m after 20000 steps (the accepted guesses), which is the
 # manager's tolerance, not a solver difference.
-OVERRIDES = ["time.t_end=3e-3", "time.snapshot_times=[3e-3]", "metrics.tip_windows=[]", "schwarz.eps=0"]
+# interface at 0.9 m: the released end's wave crosses it after 0.28 ms, so 6e-4 s (4000 steps)
+# exercises the coupling both ways while keeping the relayed run short
+OVERRIDES = ["time.t_end=6e-4", "time.snapshot_times=[6e-4]", "metrics.tip_windows=[]", "schwarz.eps=0", "coupling.x_interface=0.9"]
 ROUND_OFF = 1e-14  # m; measured ~1e-17 m (u0 = 1e-3 m)
 
 
