@@ -1,0 +1,281 @@
+"""Figures of result directories and studies (matplotlib, Agg backend only; PNG and PDF).
+
+* :func:`plot_tip`: tip displacement u(L, t) (mm-scale axes in m and ms) with the paper's zoom
+  windows around 5.0, 5.6, 11.0 and 22.3 ms (Figs. 7, 9, 12, 14);
+* :func:`plot_wave`: snapshots u(x) at 6.8e-5 s and 1.2e-3 s, a zoom on the main wave front and
+  the difference to the PD reference right of the coupling zone, i.e. the reflected wave
+  (Figs. 8, 10, 11, 13, 15);
+* :func:`plot_metric`: a metric (R in m, tip error / u0) against the swept parameter, log axes;
+* :func:`plot_dispersion`: phase velocity v / c0 against k delta / 2 pi (Fig. 1).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from cases.loader import load_case  # noqa: E402
+from coupling_manager import metrics as M  # noqa: E402
+from coupling_manager.results import read_metrics, read_result  # noqa: E402
+
+TIP_WINDOWS = (5.0e-3, 5.6e-3, 11.0e-3, 22.3e-3)  # s, the paper's zoom windows (Figs. 7, 9, 12, 14)
+TIP_HALF_WIDTH = 0.3e-3  # s
+WAVE_TIMES = (6.8e-5, 1.2e-3)  # s, the paper's snapshot times (Figs. 8, 10, 13, 15)
+DPI = 85
+MAX_LINE_POINTS = 4000
+
+
+def _save(fig, out: Path, name: str) -> list[Path]:
+    out.mkdir(parents=True, exist_ok=True)
+    files = []
+    for ext in ("png", "pdf"):
+        f = out / f"{name}.{ext}"
+        fig.savefig(f, dpi=DPI)
+        files.append(f)
+    plt.close(fig)
+    return files
+
+
+def _decimate(t: np.ndarray, *ys: np.ndarray) -> tuple[np.ndarray, ...]:
+    step = max(1, t.size // MAX_LINE_POINTS)
+    return (t[::step], *(y[::step] for y in ys))
+
+
+def _load(d: Path) -> tuple[dict, dict, object]:
+    d = Path(d)
+    return read_result(d), read_metrics(d), load_case(d / "case.toml")
+
+
+def _pd_reference(case) -> dict | None:
+    """The cached PD reference of ``case`` (computed if missing)."""
+    from coupling_manager.runner import reference_result
+
+    try:
+        return reference_result(case, "pd")
+    except Exception:  # noqa: BLE001 - a plot without the reference is still useful
+        return None
+
+
+def plot_tip(dirs: list[Path], out: Path, name: str = "tip", labels: list[str] | None = None, reference: bool = True, title: str = "") -> list[Path]:
+    """u(L, t) (m) over t (ms) of case-1 runs, the exact triangle wave, the PD reference, and zooms."""
+    runs = [_load(d) for d in dirs]
+    labels = labels or [f"{m.get('method', '?')} {Path(d).name}" for d, (_, m, _) in zip(dirs, runs)]
+    case0 = runs[0][2]
+    t_end = max(float(r["t"][-1]) for r, _, _ in runs if r["t"].size) if runs else 0.0
+    windows = [w for w in TIP_WINDOWS if w - TIP_HALF_WIDTH < t_end]
+    ref = _pd_reference(case0) if reference and any(m.get("method") not in ("fe", "pd") for _, m, _ in runs) else None
+    fig = plt.figure(figsize=(11, 7.5))
+    gs = fig.add_gridspec(2, max(1, len(windows)), height_ratios=[1.2, 1])
+    ax = fig.add_subplot(gs[0, :])
+    zooms = [fig.add_subplot(gs[1, i]) for i in range(len(windows))]
+    t_ex = np.linspace(0, t_end, 20001)
+    ax.plot(t_ex * 1e3, M.triangle_wave_tip(case0, t_ex), "k:", lw=1, label="exact (d'Alembert)")
+    series = []
+    if ref is not None:
+        series.append((ref["t"], ref["tip_u"], f"PD reference (pd.dx = {case0.pd_dx:.3g} m)", dict(color="k", lw=2.2, alpha=0.35)))
+    for (r, _, _), lab in zip(runs, labels):
+        series.append((r["t"], r["tip_u"], lab, dict(lw=1)))
+    for t, u, lab, kw in series:
+        td, ud = _decimate(t, u)
+        ax.plot(td * 1e3, ud, label=lab, **kw)
+    for w in windows:
+        ax.axvspan((w - TIP_HALF_WIDTH) * 1e3, (w + TIP_HALF_WIDTH) * 1e3, color="0.85", zorder=0)
+    ax.set_xlabel("t (ms)")
+    ax.set_ylabel("u(L, t) (m)")
+    ax.set_title(title or "tip displacement")
+    ax.legend(fontsize=7, ncol=2, loc="upper right")
+    for axz, w in zip(zooms, windows):
+        t_ex = np.linspace(w - TIP_HALF_WIDTH, w + TIP_HALF_WIDTH, 2001)
+        axz.plot(t_ex * 1e3, M.triangle_wave_tip(case0, t_ex), "k:", lw=1)
+        lo, hi = np.inf, -np.inf
+        for t, u, lab, kw in series:
+            sel = np.abs(t - w) <= TIP_HALF_WIDTH
+            if sel.any():
+                axz.plot(t[sel] * 1e3, u[sel], **kw)
+                lo, hi = min(lo, u[sel].min()), max(hi, u[sel].max())
+        if np.isfinite(lo):
+            pad = 0.05 * (hi - lo) + 1e-12
+            axz.set_ylim(lo - pad, hi + pad)
+        axz.set_title(f"around {w * 1e3:g} ms", fontsize=9)
+        axz.set_xlabel("t (ms)")
+        axz.tick_params(labelsize=7)
+    fig.tight_layout()
+    return _save(fig, Path(out), name)
+
+
+def _zone(m: dict, case) -> tuple[float, float]:
+    z = m.get("coupling_zone")
+    return (float(z[0]), float(z[1])) if z else (case.coupling.x_interface, case.coupling.x_interface)
+
+
+def plot_wave(dirs: list[Path], out: Path, name: str = "wave", labels: list[str] | None = None, reference: bool = True, title: str = "") -> list[Path]:
+    """Case-2 snapshots u(x) (m) at 6.8e-5 s and 1.2e-3 s, a zoom on the main wave front and the reflected wave.
+
+    The reflected wave is shown as u - u_PD,ref (m) on the PD nodes right of the coupling zone (the
+    metric R is its maximum), each run against the PD reference on its own grid; FE-only runs are
+    compared with the PD reference interpolated to the FE nodes (the references' mismatch, Fig. 8).
+    """
+    runs = [_load(d) for d in dirs]
+    labels = labels or [f"{m.get('method', '?')} {Path(d).name}" for d, (_, m, _) in zip(dirs, runs)]
+    case0 = runs[0][2]
+    L = case0.geometry.L
+    c0 = math.sqrt(case0.material.E / case0.material.rho)
+    t1, t2 = WAVE_TIMES
+    front = L - c0 * t2
+    fig, axs = plt.subplots(2, 2, figsize=(11, 7.5))
+    (a1, a2), (a3, a4) = axs
+    refs = {}
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, ((r, m, case), lab) in enumerate(zip(runs, labels)):
+        snaps = np.asarray(r.get("snapshot_t", []))
+        col = colors[i % len(colors)]
+        for model in ("fe", "pd"):
+            if f"x_{model}" not in r or snaps.size == 0:
+                continue
+            x = r[f"x_{model}"]
+            kw = dict(lw=1, color=col, ls="-" if model == "pd" else "--", label=f"{lab} ({model})")
+            for axx, tt in ((a1, t1), (a2, t2), (a3, t2)):
+                k = int(np.argmin(np.abs(snaps - tt)))
+                if abs(snaps[k] - tt) > 2 * case.time.dt:
+                    continue
+                axx.plot(x, r[f"snap_{model}"][k], **kw)
+                kw.pop("label", None)
+        # reflected wave: difference to the PD reference on the run's own grid
+        if reference and snaps.size and np.min(np.abs(snaps - t2)) <= 2 * case.time.dt:
+            key = (case.pd_dx, case.geometry.L, case.time.dt)
+            if key not in refs:
+                refs[key] = _pd_reference(case)
+            ref = refs[key]
+            if ref is not None:
+                xr, ur = M.snapshot_at(ref, "pd", t2)
+                z = _zone(m, case)
+                if "x_pd" in r and m.get("method") != "pd":
+                    x, u = M.snapshot_at(r, "pd", t2)
+                    sel = x > z[1]
+                    a4.plot(x[sel], u[sel] - np.interp(x[sel], xr, ur), lw=1, color=col, label=f"{lab}: R = {m.get('reflected_amplitude_R', float('nan')):.3g} m")
+                elif "x_fe" in r and "x_pd" not in r:
+                    x, u = M.snapshot_at(r, "fe", t2)
+                    sel = x >= front - 0.05
+                    a4.plot(x[sel], u[sel] - np.interp(x[sel], xr, ur), lw=1, color=col, label=f"{lab} (FE) - PD reference")
+    if reference:
+        ref = _pd_reference(case0) if any(m.get("method") not in ("fe", "pd") for _, m, _ in runs) else None
+        if ref is not None:
+            for axx, tt in ((a1, t1), (a2, t2), (a3, t2)):
+                xr, ur = M.snapshot_at(ref, "pd", tt)
+                axx.plot(xr, ur, color="k", lw=2.2, alpha=0.3, label="PD reference", zorder=0)
+    zone = _zone(runs[0][1], case0)
+    a1.set_xlim(L - 1.5 * c0 * t1, L)
+    a1.set_title(f"t = {t1:.2g} s (before the coupling zone)", fontsize=9)
+    a2.set_xlim(max(0.0, front - 0.03), L)
+    a2.set_title(f"t = {t2:.2g} s (after it)", fontsize=9)
+    a3.set_xlim(front - 0.01, front + 0.04)
+    a3.set_title("zoom: main wave front", fontsize=9)
+    a4.set_title("reflected wave: u - u_PD,ref right of the coupling zone", fontsize=9)
+    for axx in (a2, a3):
+        axx.axvspan(zone[0], zone[1], color="0.85", zorder=0)
+        axx.axvline(case0.coupling.x_interface, color="k", lw=0.8)
+    for axx in axs.ravel():
+        axx.set_xlabel("x (m)")
+        axx.tick_params(labelsize=7)
+    a1.set_ylabel("u (m)")
+    a3.set_ylabel("u (m)")
+    a4.set_ylabel("difference (m)")
+    a2.legend(fontsize=6, loc="upper left")
+    if a4.lines:
+        a4.legend(fontsize=6)
+    fig.suptitle(title or "wave propagation", fontsize=10)
+    fig.tight_layout()
+    return _save(fig, Path(out), name)
+
+
+def _axis_number(v):
+    """The number plotted for an axis value (first entry of a multi-key value), or None."""
+    if isinstance(v, list):
+        v = v[0] if v else None
+    return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else None
+
+
+def plot_metric(summary: dict, out: Path, name: str | None = None) -> list[Path]:
+    """Each metric of ``summary['metrics_plotted']`` against the first axis (log-log when numeric)."""
+    mets = summary.get("metrics_plotted") or []
+    axes = summary.get("axes") or []
+    if not mets or not axes:
+        return []
+    ax_name = axes[0]["name"]
+    runs = summary["runs"]
+    xs = [r["params"].get(ax_name) for r in runs]
+    numeric = all(_axis_number(v) is not None for v in xs)
+    categorical = not numeric or axes[0]["keys"] == ["schwarz.config_case"]
+    fig, axs = plt.subplots(1, len(mets), figsize=(4.6 * len(mets), 3.8), squeeze=False)
+    for axx, met in zip(axs[0], mets):
+        pts = [(x, r["metrics"].get(met), r["status"]) for x, r in zip(xs, runs)]
+        good = [(x, y) for x, y, s in pts if s == "ok" and isinstance(y, (int, float)) and y and math.isfinite(y)]
+        if categorical:
+            cats = [str(x) for x in xs]
+            pos = {c: i for i, c in enumerate(dict.fromkeys(cats))}
+            axx.semilogy([pos[str(x)] for x, _ in good], [y for _, y in good], "o-")
+            axx.set_xticks(list(pos.values()), list(pos.keys()))
+        else:
+            axx.loglog([_axis_number(x) for x, _ in good], [y for _, y in good], "o-")
+            for x, y, s in pts:
+                if s != "ok":
+                    axx.annotate(s, (_axis_number(x), axx.get_ylim()[0]), fontsize=7, color="r", rotation=90, va="bottom")
+        axx.set_xlabel(ax_name + (" (first key)" if len(axes[0]["keys"]) > 1 else ""))
+        axx.set_ylabel(met + (" (m)" if met in ("reflected_amplitude_R", "transmitted_error") else " (/ u0)" if met.startswith("tip_error") else ""))
+        axx.grid(True, which="both", alpha=0.3)
+    fig.suptitle(summary.get("title", ""), fontsize=9)
+    fig.tight_layout()
+    return _save(fig, Path(out), name or f"{summary['name']}_metrics")
+
+
+def plot_dispersion(study_dir: Path, out: Path, name: str = "dispersion") -> list[Path]:
+    """v / c0 against k delta / 2 pi: eq. 27, the discrete PD and FE relations and simulated ring waves."""
+    with np.load(Path(study_dir) / "dispersion.npz") as z:
+        d = {k: z[k] for k in z.files}
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    ax.plot(d["kdelta_over_2pi"], d["v_eq27"], "k-", label="PD continuous, eq. 27")
+    ax.plot(d["kdelta_over_2pi"], d["v_pd_discrete"], "b--", label="PD discrete (delta = 3.015 dx, partial volumes)")
+    ax.plot(d["kdelta_over_2pi"], d["v_fe_discrete"], "g-.", label="FE lumped mass, same dx")
+    ax.plot(d["sim_kdelta_over_2pi"], d["sim_v"], "ro", ms=4, label="PD simulated (periodic ring, central differences)")
+    ax.axvline(0.107, color="0.5", lw=0.8)
+    ax.text(0.11, 0.05, "case 2\nk delta / 2 pi = 0.107", fontsize=7, color="0.3")
+    ax.set_xlabel("k delta / 2 pi")
+    ax.set_ylabel("v / c0")
+    ax.set_ylim(0, 1.05)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    return _save(fig, Path(out), name)
+
+
+def plot_results(dirs: list[Path], out: Path, name: str = "plot", labels: list[str] | None = None, reference: bool = True, title: str = "") -> list[Path]:
+    """Tip figure for free-vibration results, snapshot figure for driven-wave results."""
+    case = load_case(Path(dirs[0]) / "case.toml")
+    fn = plot_wave if case.loading.drive is not None else plot_tip
+    return fn([Path(d) for d in dirs], Path(out), name=name, labels=labels, reference=reference, title=title)
+
+
+def plot_study(study_dir: Path, out: Path | None = None) -> list[Path]:
+    """Every figure of a study directory (``study.json``) into ``out`` (default ``<study_dir>/figures``)."""
+    study_dir = Path(study_dir)
+    summary = json.loads((study_dir / "study.json").read_text())
+    out = Path(out) if out is not None else study_dir / "figures"
+    files: list[Path] = []
+    if summary["kind"] == "dispersion":
+        return plot_dispersion(study_dir, out, name=summary["name"])
+    ok = [r for r in summary["runs"] if r["status"] in ("ok", "failed") and (study_dir / r["dir"] / "result.npz").is_file()]
+    if ok and summary.get("plot") in ("tip", "wave"):
+        dirs = [study_dir / r["dir"] for r in ok]
+        labels = [r["label"] for r in ok]
+        title = f"{summary.get('figure', '')}: {summary.get('title', '')}"
+        fn = plot_tip if summary["plot"] == "tip" else plot_wave
+        files += fn(dirs, out, name=f"{summary['name']}_{summary['plot']}", labels=labels, title=title)
+    files += plot_metric(summary, out)
+    return files
