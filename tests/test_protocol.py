@@ -85,3 +85,50 @@ def test_out_of_order_bad_layer_and_replayed_requests(server):
     assert f["ok"] and set(arrays) == {"x", "u", "v", "a"}
     hist, arr = _ask(sock, encode(m.HistoryRequest(id=18)))
     assert arr["t"].size == 2 and arr["step"].tolist() == [0.0, 1.0]
+
+
+def test_serve_over_ipc_and_exit_cleanly_on_sigterm(tmp_path):
+    import signal
+    import subprocess
+    import sys
+
+    case_path = tmp_path / "case.toml"
+    case_path.write_text(case_to_toml(load_case("free_vibration")))
+    ep = f"ipc://{tmp_path}/fe.sock"
+    p = subprocess.Popen(
+        [sys.executable, "-m", "coupling_manager.cli", "serve", "fe", "--case", str(case_path), "--bind", ep],
+        stdout=subprocess.PIPE, text=True,
+    )
+    try:
+        assert p.stdout.readline().strip() == f"PDFE-SERVING {ep}"
+        sock = zmq.Context.instance().socket(zmq.DEALER)
+        sock.setsockopt(zmq.LINGER, 0)
+        sock.setsockopt(zmq.RCVTIMEO, 10000)
+        sock.connect(ep)
+        h, _ = _ask(sock, encode(m.HelloRequest(id=1)))
+        assert h["info"]["kind"] == "fe" and set(h["info"]["layers"]) == {"gamma2", "to_pd"}
+        sock.close(0)
+        p.send_signal(signal.SIGTERM)
+        assert p.wait(5) == 0
+    finally:
+        if p.poll() is None:
+            p.kill()
+
+
+def test_layout_mismatch_is_refused_naming_what_differs():
+    import logging
+
+    from coupling_manager.endpoints import InprocEndpoint
+    from coupling_manager.schwarz import CouplingError, SchwarzCoupling
+    from solvers.factory import build_fe, build_pd
+
+    case = load_case("free_vibration")
+    fe, pd = build_fe(case, "schwarz", dt=1e-7), build_pd(case, "schwarz")
+    with pytest.raises(CouplingError) as err:
+        SchwarzCoupling(case, InprocEndpoint(fe, "fe"), InprocEndpoint(pd, "pd"), fe.describe(), pd.describe(), logging.getLogger("t"))
+    assert "1e-07" in str(err.value) and "1.5e-07" in str(err.value)
+    ref = build_pd(case)  # the whole-bar reference declares no layers
+    with pytest.raises(CouplingError) as err:
+        SchwarzCoupling(case, InprocEndpoint(build_fe(case, "schwarz"), "fe"), InprocEndpoint(ref, "pd"),
+                        build_fe(case, "schwarz").describe(), ref.describe(), logging.getLogger("t"))
+    assert "exactly one input layer" in str(err.value)
