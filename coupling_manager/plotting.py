@@ -177,7 +177,8 @@ def plot_wave(dirs: list[Path], out: Path, name: str = "wave", labels: list[str]
     a2.set_title(f"t = {t2:.2g} s (after it)", fontsize=9)
     a3.set_xlim(front - 0.01, front + 0.04)
     a3.set_title("zoom: main wave front", fontsize=9)
-    a4.set_title("reflected wave: u - u_PD,ref right of the coupling zone", fontsize=9)
+    only_refs = all(m.get("method") in ("fe", "pd") for _, m, _ in runs)
+    a4.set_title("FE - PD reference (interpolated)" if only_refs else "reflected wave: u - u_PD,ref right of the coupling zone", fontsize=9)
     for axx in (a2, a3):
         axx.axvspan(zone[0], zone[1], color="0.85", zorder=0)
         axx.axvline(case0.coupling.x_interface, color="k", lw=0.8)
@@ -187,8 +188,9 @@ def plot_wave(dirs: list[Path], out: Path, name: str = "wave", labels: list[str]
     a1.set_ylabel("u (m)")
     a3.set_ylabel("u (m)")
     a4.set_ylabel("difference (m)")
-    a2.legend(fontsize=6, loc="upper left")
-    if a4.lines:
+    if a1.get_legend_handles_labels()[0]:
+        a1.legend(fontsize=6, loc="upper left")
+    if a4.get_legend_handles_labels()[0]:
         a4.legend(fontsize=6)
     fig.suptitle(title or "wave propagation", fontsize=10)
     fig.tight_layout()
