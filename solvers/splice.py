@@ -46,12 +46,12 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 
 from cases.schema import Case
 from solvers.factory import end_drive, fe_lattice, initial_displacement, pd_lattice
 from solvers.fe_bar import element_interpolation, fe_bar_matrices
 from solvers.linear_explicit import LinearExplicitSolver
+from solvers.stability import top_eigenvalues
 from solvers.pd_bar import bond_stiffness, find_bonds, micromodulus
 
 VARIANTS = ("nonsymmetric", "symmetric")
@@ -198,26 +198,6 @@ def splice_matrices(case: Case, variant: str | None = None, fe_volume: str | Non
     K = sp.bmat([[k_fe, k_fp], [k_pf, k_pp]], format="csr")
     K.eliminate_zeros()
     return np.concatenate([m_fe, m_pd]), K, lay
-
-
-def top_eigenvalues(mass: np.ndarray, stiffness: sp.spmatrix, free: np.ndarray, k: int = 1) -> np.ndarray:
-    """The ``k`` eigenvalues (1/s^2) of M^-1 K (free nodes) nearest its Gershgorin bound, largest first.
-
-    Shift-invert Arnoldi about sigma = (1 + 1e-6) * max_i sum_j |K_ij| / m_i. Every eigenvalue
-    lies in the Gershgorin disc |lambda| <= that bound, so for a real spectrum the eigenvalue
-    nearest sigma is the largest one. One sparse LU of the banded operator: milliseconds where
-    plain Arnoldi on the clustered top of the PD band takes minutes (10^4 nodes). Keep k = 1
-    unless needed: the top eigenvalue is often an isolated interface mode and asking for more
-    makes ARPACK resolve the clustered band below it (seconds instead of milliseconds).
-    """
-    idx = np.flatnonzero(free)
-    a = (sp.diags(1.0 / mass[idx]) @ sp.csr_matrix(stiffness)[idx][:, idx]).tocsc()
-    bound = float(np.max(np.asarray(abs(a).sum(axis=1)).ravel()))
-    if idx.size < 8:
-        vals = np.linalg.eigvals(a.toarray())
-    else:
-        vals = spla.eigs(a, k=k, sigma=bound * (1 + 1e-6), which="LM", return_eigenvectors=False, tol=1e-12)
-    return vals[np.argsort(-vals.real)]
 
 
 def splice_critical_time_step(mass: np.ndarray, stiffness: sp.spmatrix, free: np.ndarray) -> float:

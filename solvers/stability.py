@@ -47,9 +47,29 @@ def max_frequency_squared(mass: np.ndarray, stiffness: sp.spmatrix, free: np.nda
         return float(np.max(np.abs(vals)))
     if symmetric:
         val = spla.eigsh(scaled, k=1, which="LA", return_eigenvectors=False, tol=1e-10)
-    else:
-        val = spla.eigs(scaled, k=1, which="LM", return_eigenvectors=False, tol=1e-10)
+    else:  # shift-invert near the Gershgorin bound: milliseconds instead of minutes
+        val = top_eigenvalues(mass, stiffness, free)
     return float(np.max(np.abs(val)))
+
+
+def top_eigenvalues(mass: np.ndarray, stiffness: sp.spmatrix, free: np.ndarray, k: int = 1) -> np.ndarray:
+    """The ``k`` eigenvalues (1/s^2) of M^-1 K (free nodes) nearest its Gershgorin bound, largest first.
+
+    Shift-invert Arnoldi about sigma = (1 + 1e-6) * max_i sum_j |K_ij| / m_i. Every eigenvalue
+    lies in the Gershgorin disc |lambda| <= that bound, so for a real spectrum the eigenvalue
+    nearest sigma is the largest one. One sparse LU of the banded operator: milliseconds where
+    plain Arnoldi on the clustered top of the PD band takes minutes (10^4 nodes). Keep k = 1
+    unless needed: the top eigenvalue is often an isolated interface mode and asking for more
+    makes ARPACK resolve the clustered band below it (seconds instead of milliseconds).
+    """
+    idx = np.flatnonzero(free)
+    a = (sp.diags(1.0 / mass[idx]) @ sp.csr_matrix(stiffness)[idx][:, idx]).tocsc()
+    bound = float(np.max(np.asarray(abs(a).sum(axis=1)).ravel()))
+    if idx.size < 8:
+        vals = np.linalg.eigvals(a.toarray())
+    else:
+        vals = spla.eigs(a, k=k, sigma=bound * (1 + 1e-6), which="LM", return_eigenvectors=False, tol=1e-12)
+    return vals[np.argsort(-vals.real)]
 
 
 def critical_time_step(mass: np.ndarray, stiffness: sp.spmatrix, free: np.ndarray) -> float:
