@@ -73,6 +73,9 @@ def main(argv: list[str] | None = None) -> int:
         msg = err.args[0] if isinstance(err, KeyError) and err.args else err
         print(f"pdfe {args.command}: error: {msg}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except RuntimeError as err:  # e.g. a solver process that would not start
+        print(f"pdfe {args.command}: failed: {err}", file=sys.stderr)
+        return EXIT_RUN_FAILED
 
 
 if __name__ == "__main__":  # pragma: no cover

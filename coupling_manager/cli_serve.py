@@ -35,6 +35,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--role", choices=("schwarz", "reference"), default="schwarz", help="which part of the bar to hold")
     p.add_argument("--bind", default="tcp://127.0.0.1:*", help="endpoint to bind (loopback by default; ipc:// works too)")
     p.add_argument("--parent-pid", type=int, default=None, help="exit when this process is gone (set by the manager)")
+    p.add_argument("--cpu", type=int, default=None, help="pin this process (and its ZeroMQ I/O thread) to one CPU")
     p.set_defaults(func=_cmd_serve)
 
 
@@ -43,6 +44,10 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     from solvers.server import SolverServer
 
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr, format="%(name)s %(levelname)s %(message)s")
+    if args.cpu is not None:  # before the ZeroMQ context exists, so its I/O thread inherits it
+        import os
+
+        os.sched_setaffinity(0, {args.cpu})
     case = load_case(args.case, args.overrides)
     solver = build_solver(args.kind, case, args.role)
     server = SolverServer(solver, bind=args.bind, parent_pid=args.parent_pid)

@@ -54,17 +54,26 @@ class Launched:
                 p.wait(5)
 
 
-def launch_solver(kind: str, case_path: Path, name: str, workdir: Path, startup_timeout: float = 60.0, role: str = "schwarz") -> Launched:
-    """Start ``pdfe serve KIND`` bound to a free loopback port; return once it reports its endpoint."""
+def start_solver(
+    kind: str, case_path: Path, name: str, workdir: Path, role: str = "schwarz", cpu: int | None = None
+) -> Launched:
+    """Start ``pdfe serve KIND`` bound to a free loopback port (returns at once; see :func:`wait_ready`).
+
+    ``cpu`` pins the process to one CPU (default: the OS schedules it)."""
     err_path = workdir / f"{name}.stderr"
-    err = open(err_path, "w")
-    cmd = [
-        sys.executable, "-m", "coupling_manager.cli", "serve", kind,
-        "--case", str(case_path), "--role", role,
-        "--bind", "tcp://127.0.0.1:*", "--parent-pid", str(os.getpid()),
-    ]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, stdin=subprocess.DEVNULL, preexec_fn=_die_with_parent)
-    err.close()
+    with open(err_path, "w") as err:
+        cmd = [
+            sys.executable, "-m", "coupling_manager.cli", "serve", kind,
+            "--case", str(case_path), "--role", role,
+            "--bind", "tcp://127.0.0.1:*", "--parent-pid", str(os.getpid()),
+        ] + (["--cpu", str(cpu)] if cpu is not None else [])
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, stdin=subprocess.DEVNULL, preexec_fn=_die_with_parent)
+    return Launched(name, proc, "", err_path)
+
+
+def wait_ready(launched: Launched, startup_timeout: float = 60.0) -> Launched:
+    """Wait for the ``PDFE-SERVING <endpoint>`` line; a process that exits or stays silent is an error."""
+    proc = launched.process
     deadline = time.monotonic() + startup_timeout
     line = b""
     while time.monotonic() < deadline:
@@ -74,12 +83,14 @@ def launch_solver(kind: str, case_path: Path, name: str, workdir: Path, startup_
         if ready:
             line = proc.stdout.readline()
             break
-    launched = Launched(name, proc, "", err_path)
     text = line.decode(errors="replace").strip()
     if not text.startswith("PDFE-SERVING "):
         launched.stop()
-        raise RuntimeError(
-            f"solver process {name!r} ({kind}) did not start (exit code {proc.poll()}):\n{launched.stderr_tail()}"
-        )
+        raise RuntimeError(f"solver process {launched.name!r} did not start (exit code {proc.poll()}):\n{launched.stderr_tail()}")
     launched.endpoint = text.split(" ", 1)[1]
     return launched
+
+
+def launch_solver(kind: str, case_path: Path, name: str, workdir: Path, startup_timeout: float = 60.0, role: str = "schwarz", cpu: int | None = None) -> Launched:
+    """Start a solver process and wait until it serves."""
+    return wait_ready(start_solver(kind, case_path, name, workdir, role, cpu), startup_timeout)

@@ -40,7 +40,7 @@ import zmq
 from cases.loader import case_to_toml
 from cases.schema import Case
 from coupling_manager.endpoints import InprocEndpoint, SolverFailure, ZmqEndpoint
-from coupling_manager.launch import Launched, launch_solver
+from coupling_manager.launch import Launched, start_solver, wait_ready
 from coupling_manager.recording import Recorder
 from coupling_manager.relaxation import make_relaxation
 from protocols.solver_api import PROTOCOL_VERSION, SolverInfo
@@ -312,8 +312,16 @@ def _open_endpoints(case: Case, options, workdir: Path, log: logging.Logger):
         if given:
             eps[kind] = ZmqEndpoint(given, kind)
     to_launch = [k for k in ("fe", "pd") if k not in eps]
-    for kind in to_launch:  # start both before waiting for either: imports overlap
-        launched.append(launch_solver(kind, case_path, kind, workdir))
+    pin = options.extra.get("pin_cpus")  # e.g. {"fe": 0, "pd": 1}
+    for kind in to_launch:  # start both before waiting for either: their imports overlap
+        launched.append(start_solver(kind, case_path, kind, workdir, cpu=(pin or {}).get(kind)))
+    try:
+        for la in launched:
+            wait_ready(la)
+    except RuntimeError:
+        for la in launched:
+            la.stop(grace=0.0)
+        raise
     for la in launched:
         eps[la.name] = ZmqEndpoint(la.endpoint, la.name, process=la.process)
         log.info("launched %s solver, pid %d, serving %s", la.name, la.process.pid, la.endpoint)
