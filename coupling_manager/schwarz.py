@@ -371,19 +371,14 @@ def run_schwarz(case: Case, options, log: logging.Logger):
             status, error = "failed", str(err)
             failed.add(err.solver)
             log.error("%s", error)
-            for la in launched:  # a failed solver is not waited on any more
-                if la.name in failed:
-                    la.stop(grace=0.0)
-            try:  # keep what the surviving solver has committed
-                for k, ep in enumerate((fe, pd)):
-                    if ep.name not in failed and not (isinstance(ep, ZmqEndpoint) and ep.process is not None and ep.process.poll() is not None):
-                        ep.timeout_s = 1.0
-                        h = ep.probe_history(coupling.rows_fetched[k])
-                        if len(h["t"]):
-                            coupling.histories[k].append(h)
-                            coupling.rows_fetched[k] += len(h["t"])
-            except SolverFailure:
-                pass
+            # the other solver is mid-run and would only answer after its peer timeout: stop
+            # both now; the merged record ends at the last step both had reported (<= 0.5 s ago)
+            failed.update(la.name for la in launched)
+            for la in launched:
+                la.stop(grace=0.0)
+        except Exception as err:  # noqa: BLE001 - an in-process solver raised: keep what was committed
+            status, error = "failed", f"{type(err).__name__} at step {coupling.committed + 1}: {err}"
+            log.error("%s", error)
         finally:
             bar.close()
         loop_seconds = time.perf_counter() - t0

@@ -63,6 +63,7 @@ def test_dead_or_hung_pd_solver_ends_the_run_quickly(tmp_path, sig, what):
     th.join()
     msg = str(err.value)
     assert "'pd'" in msg and "time step" in msg and "iteration" in msg and what in msg, msg
+    print(f"{what}: noticed after {noticed:.2f} s")
     assert noticed < 6.0, noticed  # peer timeout 3 s, process check every 0.1 s
     m = read_metrics(tmp_path / "r")
     assert m["status"] == "failed" and "'pd'" in m["error"]
