@@ -117,7 +117,9 @@ def test_extra_overlap_is_stable_over_25_ms_and_free_overlap_is_not(tmp_path):
 
 
 def test_implicit_fe_converges_within_eps_and_aitken_beats_constant_relaxation(tmp_path):
-    base = ["time.t_end=3e-3", "time.snapshot_times=[3e-3]", "metrics.tip_windows=[]", "schwarz.fe_integrator='newmark'", "schwarz.eps=1e-13"]
+    # interface at 0.9 m: waves cross it from 0.28 ms on
+    base = ["time.t_end=1e-3", "time.snapshot_times=[1e-3]", "metrics.tip_windows=[]", "coupling.x_interface=0.9",
+            "schwarz.fe_integrator='newmark'", "schwarz.eps=1e-13"]
     runs = {}
     for name, extra in (("const", ["schwarz.omega=0.5"]), ("aitken", ["schwarz.omega=0.5", "schwarz.relaxation='aitken'"])):
         case = load_case("free_vibration", base + extra)
