@@ -117,7 +117,6 @@ class SchwarzCfg(_Strict):
     omega: float = Field(1.0, gt=0, le=1.0, description="(initial) under-relaxation factor")
     variant: Literal["gauss-seidel", "jacobi"] = "gauss-seidel"
     fe_integrator: Literal["explicit", "newmark"] = "explicit"
-    fe_dt_factor: int = Field(1, ge=1, description="implicit FE only: FE step = factor * PD step")
 
     @model_validator(mode="after")
     def _case_sets_gammas(self) -> SchwarzCfg:
