@@ -172,7 +172,7 @@ def write_report(root: Path | None = None, out: Path = Path("docs") / "paper-rep
     w(f"| Fig. 11b: best kappa | 1e6 | R = {', '.join(f'{_g(v)} ({k:.0e})' for k, v in kv)} m; within 30 % of the floor from kappa = {_g(knee, '.0e')} N/m per coupled PD point | agrees once kappa is read as a nodal spring in N/m (docs/arlequin.md); larger kappa is refused where dt > dt_crit |")
     os_ = S.get("arlequin_overlap_wave")
     ov = [(r["params"]["arlequin.overlap_elements"], r["metrics"].get("reflected_amplitude_R")) for r in _runs(os_) if r["status"] == "ok"]
-    w(f"| Fig. 11a: overlap width | wider overlap reflects more | R = {', '.join(f'{_g(v)} ({n} el)' for n, v in ov)} m: {_trend(ov)} | opposite of the paper: a sharper blend is a stronger impedance step |")
+    w(f"| Fig. 11a: overlap width | wider overlap reflects more | R = {', '.join(f'{_g(v)} ({n} el)' for n, v in ov)} m: {_trend(ov)} | opposite of the paper from 1 to 6 elements (a sharper blend is a stronger impedance step); beyond one wavelength (12 elements = 40 mm on FE 3.3e-3) R rises again |")
     av = S.get("arlequin_mesh_vibration")
     w(f"| Fig. 9a: Arlequin case 1, mesh | best at dx = 2e-4 | tip error {', '.join(f'{_g(v)} ({lab})' for lab, v in _series(av, 'tip_error'))} | agrees (FE dispersion in the left half shrinks with dx) |")
     ko = S.get("arlequin_kappa_vibration")
@@ -191,7 +191,7 @@ def write_report(root: Path | None = None, out: Path = Path("docs") / "paper-rep
     w(f"| Fig. 13b: Schwarz R, cases 3-5 | ~4e-9 m, no difference | {', '.join(f'case {c}: {_g(v)}' for c, v in sorted(rw.items()))} m (FE 3.3e-3 / PD 1e-3) | 3-5 identical, as the paper; level set by the FE/PD dispersion mismatch of the grids |")
     sm = S.get("schwarz_mesh_wave")
     smv = _series(sm, "reflected_amplitude_R")
-    w(f"| Fig. 13a: Schwarz case 3, mesh | R constant ~4e-9 m; parasitic waves at 5e-3 | R = {', '.join(f'{_g(v)} ({lab})' for lab, v in smv)} m: {_trend(smv)} | differs: R ~ dx^2, the dispersion mismatch of FE and PD at equal dx |")
+    w(f"| Fig. 13a: Schwarz case 3, mesh | R constant ~4e-9 m; parasitic waves at 5e-3 | R = {', '.join(f'{_g(v)} ({lab})' for lab, v in smv)} m: {_trend(smv)} | differs: from 2.5e-3 m on R ~ dx^2, the dispersion mismatch of FE and PD at equal dx; at 5e-3 m (5.6 points per wavelength) the reference itself is a strongly dispersed wave |")
     sp = S.get("splice_mesh_wave")
     r5 = _metric(sp, "0.0005", "reflected_amplitude_R")
     w(f"| Fig. 15: Splice R at dx = 5e-4 | 0.65e-9 m (0.00065 %) | {_g(r5)} m ({_g(r5 and 100 * r5 / PAPER_MAIN_AMPLITUDE)} %); all meshes: {', '.join(f'{_g(v)} ({lab})' for lab, v in _series(sp, 'reflected_amplitude_R'))} | differs ~{_g(r5 and r5 / 0.65e-9, '.0f')}x: at 79.5e3 rad/s the impedance mismatch alone gives A1 dv/(2v) of that size (R estimate column below) |")
