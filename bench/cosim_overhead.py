@@ -76,7 +76,7 @@ def bench_case(name: str, overrides: list[str], repeat: int, out: Path) -> float
     case = load_case(name, overrides + ["time.snapshot_times=[]", "metrics.tip_windows=[]"])
     steps = case.n_steps
     loops = {"inproc": [], "zmq": []}
-    setups, msgs = [], []
+    setups, msgs, waits = [], [], []
     import coupling_manager.schwarz as sch
 
     sch.ZmqEndpoint = CountingEndpoint  # count messages without touching the product code path
@@ -89,6 +89,7 @@ def bench_case(name: str, overrides: list[str], repeat: int, out: Path) -> float
                 setups.append(m["setup_seconds"])
                 msgs.append(CountingEndpoint.sent)
                 mode = m["schwarz_mode"]
+                waits.append({k: m.get(f"peer_wait_{k}", float("nan")) for k in ("fe", "pd")})
     li, lz = statistics.median(loops["inproc"]), statistics.median(loops["zmq"])
     print(f"{name}: {steps} steps, Schwarz mode {mode}, repeats {repeat}")
     print(f"  in-process loop  median {li:8.3f} s  ({1e6 * li / steps:6.1f} us/step)  runs {[round(x, 3) for x in loops['inproc']]}")
@@ -99,6 +100,11 @@ def bench_case(name: str, overrides: list[str], repeat: int, out: Path) -> float
         f"{statistics.median(msgs) / steps:.4f} manager requests (chunked run/history)"
     )
     print(f"  ZeroMQ - in-process per step: {1e6 * (lz - li) / steps:+.1f} us")
+    w = waits[len(waits) // 2]
+    print(
+        f"  per-message latency left exposed (time a solver waits for its peer's frame, per step): "
+        f"FE {1e6 * w['fe'] / steps:.1f} us, PD {1e6 * w['pd'] / steps:.1f} us"
+    )
     return lz / li
 
 

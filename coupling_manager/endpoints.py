@@ -93,6 +93,8 @@ class ZmqEndpoint:
         self._ids = itertools.count(1)
         self._waiting: tuple[int, str, int, int] | None = None
         self.info: SolverInfo | None = None
+        self.run_seconds = 0.0  # direct data path: time inside 'run' requests, and waiting for the peer
+        self.wait_seconds = 0.0
 
     # -- transport ------------------------------------------------------------------------------
     def send(self, msg: m.Request, arrays: dict[str, np.ndarray] | None = None) -> None:
@@ -179,7 +181,10 @@ class ZmqEndpoint:
         self.send(m.RunRequest(id=self._id(), step=first_step, n_steps=n_steps))
 
     def run_recv(self, timeout_s: float) -> m.RunReply:
-        return self.recv(m.RunReply, timeout_s)[0]
+        rep = self.recv(m.RunReply, timeout_s)[0]
+        self.run_seconds += rep.seconds
+        self.wait_seconds += rep.wait_seconds or 0.0
+        return rep
 
     def shutdown(self, timeout_s: float = 2.0) -> None:
         try:

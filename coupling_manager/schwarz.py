@@ -396,6 +396,10 @@ def run_schwarz(case: Case, options, log: logging.Logger):
             "iterations_max": int(iters.max()),
             "last_committed_step": int(coupling.committed),
             "_files": {"iterations.log": coupling.iteration_log(mode)},
+            **{
+                f"peer_{k}_{ep.name}": getattr(ep, f"{k}_seconds")
+                for ep in (fe, pd) if isinstance(ep, ZmqEndpoint) and mode == "peer" for k in ("run", "wait")
+            },
         }
         return res, extra, coupling.zone, status, error
     finally:

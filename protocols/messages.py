@@ -163,6 +163,7 @@ class RunReply(Reply):
     step: int = Field(description="last committed step")
     t: float
     seconds: float = Field(description="wall time of the run request in the solver (s)")
+    wait_seconds: float | None = Field(None, description="part of it spent waiting for the peer's frames (s)")
 
 
 class ErrorReply(_Msg):

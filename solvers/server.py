@@ -46,6 +46,7 @@ class PeerLink:
         self.recv_layer: str | None = None
         self.weights: np.ndarray | None = None
         self.timeout_ms = 5000
+        self.wait = 0.0  # seconds spent blocked in receive (exposed latency)
 
     def begin(self, step: int, own: np.ndarray) -> None:
         """Send this step's output-layer values: one frame, [step, values...] as float64."""
@@ -56,8 +57,10 @@ class PeerLink:
 
     def end(self, step: int) -> np.ndarray:
         """Receive the peer's values for ``step`` and map them onto the input layer (weights @ values)."""
+        t0 = time.perf_counter()
         try:
             msg = self.sock.recv(copy=True)
+            self.wait += time.perf_counter() - t0
         except zmq.Again:
             raise _Fail("peer_timeout", f"peer sent nothing for {self.timeout_ms / 1000:g} s at step {step}") from None
         got = np.frombuffer(msg, dtype=F64)
@@ -265,11 +268,13 @@ class SolverServer:
             raise _Fail("call_order", "run needs peer_bind/peer_connect and peer_setup first")
         self._expect_next(req)
         t0 = time.perf_counter()
+        p.wait = 0.0
         try:
             peer_steps(self.solver, self.split, p, req.step, req.n_steps)
         finally:
             self.committed = self._committed_index()
-        return encode(m.RunReply(id=req.id, step=self.committed, t=self._t(), seconds=time.perf_counter() - t0)), False
+        seconds = time.perf_counter() - t0
+        return encode(m.RunReply(id=req.id, step=self.committed, t=self._t(), seconds=seconds, wait_seconds=p.wait)), False
 
     def _committed_index(self) -> int:
         idx = getattr(self.solver, "step_index", None)
