@@ -193,7 +193,7 @@ def write_report(root: Path | None = None, out: Path = Path("docs") / "paper-rep
     smv = _series(sm, "reflected_amplitude_R")
     w(f"| Fig. 13a: Schwarz case 3, mesh | R constant ~4e-9 m; parasitic waves at 5e-3 | R = {', '.join(f'{_g(v)} ({lab})' for lab, v in smv)} m: {_trend(smv)} | differs: from 2.5e-3 m on R ~ dx^2, the dispersion mismatch of FE and PD at equal dx; at 5e-3 m (5.6 points per wavelength) the reference itself is a strongly dispersed wave |")
     sp = S.get("splice_mesh_wave")
-    r5 = _metric(sp, "0.0005", "reflected_amplitude_R")
+    r5 = next((r["metrics"].get("reflected_amplitude_R") for r in _runs(sp) if r["status"] == "ok" and isinstance(r["params"].get("dx"), list) and abs(r["params"]["dx"][0] - 5e-4) < 1e-12), None)
     w(f"| Fig. 15: Splice R at dx = 5e-4 | 0.65e-9 m (0.00065 %) | {_g(r5)} m ({_g(r5 and 100 * r5 / PAPER_MAIN_AMPLITUDE)} %); all meshes: {', '.join(f'{_g(v)} ({lab})' for lab, v in _series(sp, 'reflected_amplitude_R'))} | differs ~{_g(r5 and r5 / 0.65e-9, '.0f')}x: at 79.5e3 rad/s the impedance mismatch alone gives A1 dv/(2v) of that size (R estimate column below) |")
     sv = S.get("splice_mesh_vibration")
     w(f"| Fig. 14: Splice case 1, mesh | oscillation around PD, no gain 5e-4 -> 2.5e-4 | tip error {', '.join(f'{_g(v)} ({lab})' for lab, v in _series(sv, 'tip_error'))}; at 22.3 ms {', '.join(f'{_g(v)}' for _, v in _series(sv, 'tip_error_22.3ms'))} | see the figure; the error is the FE half's mesh dispersion |")
