@@ -15,6 +15,10 @@ CASES_DIR = Path(__file__).resolve().parent
 BUILTIN = {"free_vibration": CASES_DIR / "free_vibration.toml", "wave_propagation": CASES_DIR / "wave_propagation.toml"}
 DEFAULT_CASE = "wave_propagation"
 
+#: fields that older versions wrote into case.toml and that no longer exist: dropped on load
+#: (with a warning) so that old result directories still repeat; any other unknown key is an error
+REMOVED_FIELDS = {("schwarz", "fe_dt_factor"): "FE subcycling was never implemented"}
+
 
 class CaseError(ValueError):
     """A case could not be read or validated; the message names each bad field and value."""
@@ -97,6 +101,12 @@ def load_case(case: str | Path | None = None, overrides: list[str] | None = None
         data = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as err:
         raise CaseError(f"{path}: not valid TOML: {err}") from None
+    for (sec, key), why in REMOVED_FIELDS.items():
+        if isinstance(data.get(sec), dict) and key in data[sec]:
+            del data[sec][key]
+            import warnings
+
+            warnings.warn(f"{path}: ignoring removed field {sec}.{key} ({why})", stacklevel=2)
     data = apply_overrides(data, overrides or [])
     source = str(path) + (f" with --set {' '.join(overrides)}" if overrides else "")
     return validate_case(data, source)

@@ -192,11 +192,13 @@ class SchwarzCoupling:
         self.committed = n
 
     # -- peer mode: the solvers exchange directly, the manager supervises in chunks ----------------
-    def setup_peer(self, peer_timeout_s: float) -> None:
+    def setup_peer(self, peer_timeout_s: float, peer_endpoint: str | None = None) -> None:
+        """Direct FE<->PD link: PD binds (next to its own endpoint unless ``peer_endpoint``), FE connects."""
         fe, pd = self.fe, self.pd
         if isinstance(fe, ZmqEndpoint):
             host = pd.endpoint.split("://", 1)[1].rsplit(":", 1)[0]
-            bound = pd.peer_bind(f"tcp://{host}:*" if pd.endpoint.startswith("tcp://") else pd.endpoint + ".peer")
+            default = f"tcp://{host}:*" if pd.endpoint.startswith("tcp://") else pd.endpoint + ".peer"
+            bound = pd.peer_bind(peer_endpoint or default)
             fe.peer_connect(bound)
             fe.peer_setup(self.fe_out, self.fe_in, self.w_fe, peer_timeout_s)
             pd.peer_setup(self.pd_out, self.pd_in, self.w_pd, peer_timeout_s)
@@ -356,7 +358,9 @@ def run_schwarz(case: Case, options, log: logging.Logger):
             mode, "jacobi (exact)" if mode == "peer" else cfg.variant,
         )
         if mode == "peer":
-            coupling.setup_peer(peer_timeout_s=options.extra.get("peer_timeout_s", 3.0))
+            # both solvers launched here share this host: a Unix socket is a little faster than TCP loopback
+            local = f"ipc://{workdir}/peer.ipc" if len(launched) == 2 else None
+            coupling.setup_peer(options.extra.get("peer_timeout_s", 3.0), options.extra.get("peer_endpoint", local))
         rec = Recorder(case, [fe, pd])
         setup_seconds = time.perf_counter() - t_setup
         bar = Progress(case.n_steps, f"{case.name}/schwarz", options.quiet)

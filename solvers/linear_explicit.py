@@ -195,6 +195,14 @@ class LinearExplicitSolver(Solver):
         self._in_off = 1 if drive is not None else 0
         outputs = [np.asarray(nodes) for ln, (role, nodes) in layers.items() if role == "output"]
         self._explicit_interface = not any(np.isin(o, self._in_idx).any() for o in outputs)
+        # rows of K_B for each output layer: its next displacements can be computed from them
+        # alone as soon as the input data has arrived (see early_output)
+        self._k_b_rows = {
+            ln: sp.csr_matrix(self._k_b[np.asarray(nodes, dtype=np.int64)])
+            for ln, (role, nodes) in layers.items() if role == "output"
+        }
+        for kb in self._k_b_rows.values():
+            kb.sort_indices()
         self._neg_inv_m = np.zeros(n)
         self._neg_inv_m[free] = -1.0 / self.mass[free]
         self.dt_critical = float(dt_critical) if dt_critical is not None else critical_time_step(self.mass, k, free)
@@ -321,8 +329,31 @@ class LinearExplicitSolver(Solver):
         self._trial = True
 
     def trial_values(self, layer: str) -> np.ndarray:
-        """Trial displacements (m) on ``layer`` after :meth:`predict` (a view; copy to keep)."""
+        """Trial displacements (m) on ``layer`` after :meth:`predict` (a copy)."""
         return self._tr.u[self._layer_nodes[layer]]
+
+    def early_output(self, layer: str) -> np.ndarray:
+        """Displacements (m) of output layer ``layer`` at t_{n+2}, from its own rows only.
+
+        Call after :meth:`interior` and :meth:`set_interface` of step n+1. The arithmetic is
+        that of correct(); commit(); predict() restricted to the layer's rows (same row sums in
+        the same order), so the result is bitwise what the next predict() gives: the direct data
+        path sends it before doing the bulk of the step, which shortens the critical path of
+        the exchange to a few rows.
+        """
+        rows = self._layer_nodes[layer]
+        dt = self.dt
+        hdt = 0.5 * dt
+        f = self._f[rows]
+        if self._in_idx.size:
+            kb = self._k_b_rows[layer]
+            self._matvec_add(kb, np.ascontiguousarray(self._presc_vals[self._in_off :]), f)
+        if self.f_ext is not None:
+            np.subtract(f, self.f_ext[rows], out=f)
+        a = f * self._neg_inv_m[rows]
+        v = self._tr.v[rows] + a * hdt  # v_{n+1}
+        vh = a * hdt + v  # v_{n+3/2}
+        return vh * dt + self._tr.u[rows]  # u_{n+2}
 
     def get_interface(self, layer: str) -> np.ndarray:
         if not self._trial:

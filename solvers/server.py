@@ -286,21 +286,35 @@ def peer_steps(solver: Solver, split: bool, link: PeerLink, first: int, n: int) 
     values go to the peer, the input layer is set from the peer's values (mapped by the
     weights), the step is completed and committed.
 
-    With ``split`` (the predict / interior / correct phases of LinearExplicitSolver) the bulk
-    force K_A u is computed while the message is in flight; other solvers step twice (the first
-    with stale inputs, exact for explicit output layers). The arithmetic equals the in-process
-    loop of :mod:`coupling_manager.schwarz`.
+    With the split phases of LinearExplicitSolver, the bulk force K_A u is computed while the
+    peer's frame is in flight, and the next step's output values (``early_output``, bitwise
+    those of the next predict) leave as soon as the peer's data is in, before the bulk of the
+    step is finished. Other solvers step twice (the first with stale inputs, exact for explicit
+    output layers). The arithmetic equals the in-process loop of :mod:`coupling_manager.schwarz`.
     """
-    for step in range(first, first + n):
-        if split:
-            solver.predict()
-            link.begin(step, solver.trial_values(link.send_layer))
-            solver.interior()
-            solver.set_interface(link.recv_layer, link.end(step))
-            solver.correct()
-        else:
+    if not split:
+        for step in range(first, first + n):
             solver.step()
             link.begin(step, solver.get_interface(link.send_layer))
             solver.set_interface(link.recv_layer, link.end(step))
             solver.step()
+            solver.commit()
+        return
+    early = hasattr(solver, "early_output")
+    last = first + n - 1
+    solver.predict()
+    link.begin(first, solver.trial_values(link.send_layer))
+    for step in range(first, last + 1):
+        solver.interior()
+        solver.set_interface(link.recv_layer, link.end(step))
+        if early and step < last:
+            nxt = solver.early_output(link.send_layer)
+            link.begin(step + 1, nxt)
+        solver.correct()
         solver.commit()
+        if step < last:
+            solver.predict()
+            if not early:
+                link.begin(step + 1, solver.trial_values(link.send_layer))
+            elif not np.array_equal(nxt, solver.trial_values(link.send_layer)):
+                raise RuntimeError(f"early output of step {step + 1} differs from its predict(): the split step is inconsistent")

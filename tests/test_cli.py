@@ -63,3 +63,13 @@ def test_unknown_case_and_method_are_refused(tmp_path, capsys):
 def test_console_script_is_installed():
     out = subprocess.run([sys.executable, "-m", "coupling_manager.cli", "run", "--help"], capture_output=True, text=True)
     assert out.returncode == 0 and "--method" in out.stdout
+
+
+def test_case_toml_of_an_older_version_still_loads(tmp_path):
+    from cases import case_to_toml, load_case
+
+    text = case_to_toml(load_case("free_vibration")).replace("[schwarz]\n", "[schwarz]\nfe_dt_factor = 1\n")
+    p = tmp_path / "case.toml"
+    p.write_text(text)
+    with pytest.warns(UserWarning, match="fe_dt_factor"):
+        assert load_case(p).schwarz.overlap == 0.0
