@@ -316,5 +316,6 @@ def peer_steps(solver: Solver, split: bool, link: PeerLink, first: int, n: int) 
             solver.predict()
             if not early:
                 link.begin(step + 1, solver.trial_values(link.send_layer))
-            elif not np.array_equal(nxt, solver.trial_values(link.send_layer)):
+            elif step % 256 == 0 and not np.array_equal(nxt, solver.trial_values(link.send_layer)):
+                # sampled self-check (tests compare every step against the in-process run)
                 raise RuntimeError(f"early output of step {step + 1} differs from its predict(): the split step is inconsistent")
