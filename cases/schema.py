@@ -134,12 +134,15 @@ class ArlequinCfg(_Strict):
     overlap_elements: int = Field(3, ge=1, description="overlap width in FE elements, centred on x_I")
     weight: Literal["constant", "linear", "cubic"] = "linear"
     kappa: float = Field(1e6, gt=0, description="penalty parameter (paper scaling, see docs/arlequin.md)")
-    alpha_min: float = Field(1e-3, gt=0, lt=0.5, description="floor on the weights so no nodal mass vanishes")
+    alpha_min: float = Field(
+        0.1, gt=0, lt=0.5,
+        description="floor on the nodal mass weights: keeps the lightest overlap node heavy enough for explicit steps with a stiff penalty",
+    )
     kappa_scaling: Literal["nodal", "per_volume"] = Field(
         "nodal", description="kappa in N/m per coupled PD point ('nodal') or in N/m^4, times V_PD ('per_volume')"
     )
     mass_weight: Literal["constant", "alpha"] = Field(
-        "constant",
+        "alpha",
         description="blend the lumped masses with 1/2 throughout the overlap ('constant') or with alpha like the stiffness ('alpha')",
     )
 

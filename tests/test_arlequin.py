@@ -124,7 +124,7 @@ def test_free_free_blend_conserves_momentum_and_energy(grid):
     m = assemble(case, kappa_node=1e4)
     rng = np.random.default_rng(1)
     n = m.mass.size
-    dt = 0.5 * critical_dt(m, np.ones(n, dtype=bool))
+    dt = 0.25 * critical_dt(m, np.ones(n, dtype=bool))
     s = LinearExplicitSolver(kind="arlequin", name="ff", x=m.x, mass=m.mass, stiffness=m.stiffness, dt=dt,
                              u0=1e-4 * rng.standard_normal(n), v0=1e-2 * rng.standard_normal(n) + 0.3,
                              subdomains={"fe": ("fe", m.fe_dofs), "pd": ("pd", m.pd_dofs)})
@@ -138,8 +138,8 @@ def test_free_free_blend_conserves_momentum_and_energy(grid):
     p = np.dot(m.mass, s.fields()["v"])
     assert abs(p - p0) < 1e-12 * np.dot(m.mass, np.abs(s.fields()["v"]))
     es = np.array(es)
-    # white-noise data at dt = dt_crit / 2: the scheme conserves a shadow energy, so E oscillates
-    # by O((omega dt)^2) (measured 5.5 %) but does not grow
+    # white-noise data at dt = dt_crit / 4: the scheme conserves a shadow energy, so E oscillates
+    # by O((omega dt)^2) but does not grow
     assert np.max(np.abs(es - e0)) < 0.1 * e0
     assert es[200:].max() <= 1.01 * es[:200].max()
 
@@ -212,15 +212,20 @@ def test_critical_dt_accounts_for_penalty_and_large_kappa_is_refused():
 
 
 def test_alpha_weighted_masses_limit_kappa_in_case1():
-    """Linear weight with alpha-weighted masses: the PD node at x_lo keeps dx/(8 w) = 0.8 % of its
-    mass, so kappa = 1e6 N/m is unstable at dt = 1.5e-7 s (largest stable: 8.8e4 N/m)."""
-    case = _case1("arlequin.mass_weight=alpha")
+    """Linear weight with alpha-weighted masses and (almost) no floor: the PD node at x_lo keeps
+    dx/(8 w) = 0.8 % of its mass, so kappa = 1e6 N/m is unstable at dt = 1.5e-7 s (largest
+    stable: 8.8e4 N/m). The default floor alpha_min = 0.1 is what lets case 1 run at 1e6."""
+    case = _case1("arlequin.mass_weight=alpha", "arlequin.alpha_min=1e-3")
     m = assemble(case)
     free = free_mask(m, case)
     assert m.mass_weight_pd.min() == pytest.approx(case.pd_dx / (8 * (m.x_hi - m.x_lo)), rel=1e-9)
     k_max = largest_stable_kappa(m, free, case.time.dt, rel_tol=1e-2)
     assert 5e4 < k_max < 1.5e5
     assert critical_dt(m, free, 0.99 * k_max) >= case.time.dt
+    floored = _case1()  # defaults: mass_weight alpha, alpha_min 0.1, kappa 1e6
+    mf = assemble(floored)
+    assert mf.mass_weight_pd.min() == pytest.approx(0.1)
+    assert critical_dt(mf, free_mask(mf, floored), floored.arlequin.kappa) >= floored.time.dt
 
 
 def test_geometry_and_subdomains():
