@@ -132,3 +132,43 @@ def test_layout_mismatch_is_refused_naming_what_differs():
         SchwarzCoupling(case, InprocEndpoint(build_fe(case, "schwarz"), "fe"), InprocEndpoint(ref, "pd"),
                         build_fe(case, "schwarz").describe(), ref.describe(), logging.getLogger("t"))
     assert "exactly one input layer" in str(err.value)
+
+
+def test_a_third_party_package_adds_a_solver_kind_through_entry_points(tmp_path):
+    """A package that declares [pdfe.solvers] mykind = ... is served by `pdfe serve mykind`."""
+    import os
+    import subprocess
+    import sys
+
+    (tmp_path / "myplugin.py").write_text(
+        "from solvers.factory import build_fe\n"
+        "def build(case, role):\n"
+        "    s = build_fe(case, role, name='plugin-fe')\n"
+        "    s.kind = 'mykind'\n"
+        "    return s\n"
+    )
+    dist = tmp_path / "myplugin-0.1.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: myplugin\nVersion: 0.1\n")
+    (dist / "entry_points.txt").write_text("[pdfe.solvers]\nmykind = myplugin:build\n")
+    env = dict(os.environ, PYTHONPATH=f"{tmp_path}{os.pathsep}{os.environ.get('PYTHONPATH', '')}")
+    p = subprocess.Popen(
+        [sys.executable, "-m", "coupling_manager.cli", "serve", "mykind", "--case", "free_vibration"],
+        stdout=subprocess.PIPE, text=True, env=env,
+    )
+    try:
+        line = p.stdout.readline().strip()
+        assert line.startswith("PDFE-SERVING tcp://127.0.0.1:")
+        sock = zmq.Context.instance().socket(zmq.DEALER)
+        sock.setsockopt(zmq.LINGER, 0)
+        sock.setsockopt(zmq.RCVTIMEO, 10000)
+        sock.connect(line.split()[1])
+        h, _ = _ask(sock, encode(m.HelloRequest(id=1)))
+        assert h["info"]["kind"] == "mykind" and h["info"]["name"] == "plugin-fe"
+        sock.close(0)
+    finally:
+        p.terminate()
+        p.wait(5)
+    out = subprocess.run([sys.executable, "-m", "coupling_manager.cli", "serve", "nokind", "--case", "free_vibration"],
+                         capture_output=True, text=True)
+    assert out.returncode == 2 and "nokind" in out.stderr and "fe" in out.stderr
