@@ -135,14 +135,14 @@ class ArlequinCfg(_Strict):
     weight: Literal["constant", "linear", "cubic"] = "linear"
     kappa: float = Field(1e6, gt=0, description="penalty parameter (paper scaling, see docs/arlequin.md)")
     alpha_min: float = Field(
-        0.1, gt=0, lt=0.5,
-        description="floor on the nodal mass weights: keeps the lightest overlap node heavy enough for explicit steps with a stiff penalty",
+        1e-3, gt=0, lt=0.5,
+        description="floor on the nodal mass weights (with mass_weight='alpha', 0.1 lets case 1 run at kappa = 1e6)",
     )
     kappa_scaling: Literal["nodal", "per_volume"] = Field(
         "nodal", description="kappa in N/m per coupled PD point ('nodal') or in N/m^4, times V_PD ('per_volume')"
     )
     mass_weight: Literal["constant", "alpha"] = Field(
-        "alpha",
+        "constant",
         description="blend the lumped masses with 1/2 throughout the overlap ('constant') or with alpha like the stiffness ('alpha')",
     )
 

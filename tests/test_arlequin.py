@@ -214,7 +214,7 @@ def test_critical_dt_accounts_for_penalty_and_large_kappa_is_refused():
 def test_alpha_weighted_masses_limit_kappa_in_case1():
     """Linear weight with alpha-weighted masses and (almost) no floor: the PD node at x_lo keeps
     dx/(8 w) = 0.8 % of its mass, so kappa = 1e6 N/m is unstable at dt = 1.5e-7 s (largest
-    stable: 8.8e4 N/m). The default floor alpha_min = 0.1 is what lets case 1 run at 1e6."""
+    stable: 8.8e4 N/m). A floor alpha_min = 0.1 lets case 1 run at 1e6 (but adds mass, see docs)."""
     case = _case1("arlequin.mass_weight=alpha", "arlequin.alpha_min=1e-3")
     m = assemble(case)
     free = free_mask(m, case)
@@ -222,7 +222,7 @@ def test_alpha_weighted_masses_limit_kappa_in_case1():
     k_max = largest_stable_kappa(m, free, case.time.dt, rel_tol=1e-2)
     assert 5e4 < k_max < 1.5e5
     assert critical_dt(m, free, 0.99 * k_max) >= case.time.dt
-    floored = _case1()  # defaults: mass_weight alpha, alpha_min 0.1, kappa 1e6
+    floored = _case1("arlequin.mass_weight=alpha", "arlequin.alpha_min=0.1")  # kappa 1e6
     mf = assemble(floored)
     assert mf.mass_weight_pd.min() == pytest.approx(0.1)
     assert critical_dt(mf, free_mask(mf, floored), floored.arlequin.kappa) >= floored.time.dt
