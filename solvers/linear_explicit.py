@@ -226,7 +226,6 @@ class LinearExplicitSolver(Solver):
         self.t = 0.0
         self._trial = False
         self._phase = 0
-        self._set_since_commit: set[str] = set()
         self.probes = np.asarray(probes or [], dtype=np.int64)
         self.history = History(self.probes.size)
         self._record()
@@ -281,7 +280,6 @@ class LinearExplicitSolver(Solver):
             valid = sorted(self._layer_slices)
             raise KeyError(f"{self.name}: {layer!r} is not an input layer; valid input layers: {valid}")
         self._presc_vals[sl] = values  # numpy checks the length
-        self._set_since_commit.add(layer)
 
     def step(self) -> None:
         self.predict()
@@ -370,7 +368,6 @@ class LinearExplicitSolver(Solver):
         self.step_index += 1
         self.t = self.step_index * self.dt
         self._trial = False
-        self._set_since_commit.clear()
         self._record()
 
     def rollback(self) -> None:
@@ -378,7 +375,6 @@ class LinearExplicitSolver(Solver):
         # input layers fall back to the committed values unless set again
         if self._presc_idx.size:
             self._presc_vals[:] = self._c.u[self._presc_idx]
-        self._set_since_commit.clear()
 
     def _record(self) -> None:
         c = self._c

@@ -46,6 +46,7 @@ class PeerLink:
         self.recv_layer: str | None = None
         self.weights: np.ndarray | None = None
         self.timeout_ms = 5000
+        self._buf = np.empty(1)  # [step, values...], sized by peer_setup
         self.wait = 0.0  # seconds spent blocked in receive (exposed latency)
 
     def begin(self, step: int, own: np.ndarray) -> None:
@@ -91,7 +92,6 @@ class SolverServer:
         info = solver.describe()
         self.committed = info.step_index
         self._dt = info.dt
-        self.trial = False
         self.explicit = info.explicit_interface
         self.split = all(hasattr(solver, a) for a in ("predict", "interior", "correct", "trial_values"))
         self.peer: PeerLink | None = None
@@ -183,7 +183,6 @@ class SolverServer:
                 raise _Fail("out_of_order_step", f"advance step {req.step} with commit_step {req.commit_step}, but the last committed step is {self.committed}")
             s.commit()
             self.committed += 1
-            self.trial = False
         self._expect_next(req)
         for name, vals in arrays.items():
             try:
@@ -191,7 +190,6 @@ class SolverServer:
             except (KeyError, ValueError) as err:
                 raise _Fail("bad_layer", f"set_interface({name!r}): {err.args[0] if err.args else err}") from None
         s.step()
-        self.trial = True
         out = {}
         for name in req.outputs:
             try:
@@ -204,7 +202,6 @@ class SolverServer:
         self._expect_next(req)
         self.solver.commit()
         self.committed += 1
-        self.trial = False
         return encode(m.CommitReply(id=req.id, step=self.committed, t=self._t())), False
 
     def _t(self) -> float:
@@ -212,7 +209,6 @@ class SolverServer:
 
     def _op_rollback(self, req: m.RollbackRequest, arrays):
         self.solver.rollback()
-        self.trial = False
         return encode(m.CommitReply(id=req.id, step=self.committed, t=self._t())), False
 
     def _op_fields(self, req, arrays):
