@@ -128,7 +128,12 @@ class SchwarzCoupling:
         nxt = rec.next_snapshot_step()
         last_fetch = time.monotonic()
         pending = None  # a converged step whose commit rides on the next step's first advance
+        t_loop = time.perf_counter()
         for n in range(1, n_steps + 1):
+            if n == 51 and hasattr(fe, "timeout_s"):  # size the request timeouts to the measured step time
+                per_step = (time.perf_counter() - t_loop) / 50
+                for ep in (fe, pd):
+                    ep.timeout_s = min(ep.timeout_s, 2.0 + 100 * per_step)
             relax.reset()
             res = math.inf
             for k in range(1, cfg.max_iterations + 1):

@@ -52,19 +52,23 @@ def _alive(pid: int) -> bool:
     return state != "Z"
 
 
-@pytest.mark.parametrize("sig,what", [(signal.SIGKILL, "exited"), (signal.SIGSTOP, "stopped answering")])
-def test_dead_or_hung_pd_solver_ends_the_run_quickly(tmp_path, sig, what):
+@pytest.mark.parametrize(
+    "sig,what,mode",
+    [(signal.SIGKILL, "exited", None), (signal.SIGSTOP, "stopped answering", None), (signal.SIGSTOP, "no reply", "relay")],
+)
+def test_dead_or_hung_pd_solver_ends_the_run_quickly(tmp_path, sig, what, mode):
     case = load_case("free_vibration", ["time.t_end=25e-3", "time.snapshot_times=[1.5e-4]", "metrics.tip_windows=[]"])
     done: dict = {}
     th = _sabotage("pd", sig, 2.0, done)
     with pytest.raises(RunFailed) as err:
-        run_case(case, "schwarz", tmp_path / "r", RunOptions(quiet=True))
+        extra = {"schwarz_mode": mode} if mode else {}
+        run_case(case, "schwarz", tmp_path / "r", RunOptions(quiet=True, extra=extra))
     noticed = time.monotonic() - done["t"]
     th.join()
     msg = str(err.value)
     assert "'pd'" in msg and "time step" in msg and "iteration" in msg and what in msg, msg
     print(f"{what}: noticed after {noticed:.2f} s")
-    assert noticed < 6.0, noticed  # peer timeout 3 s, process check every 0.1 s
+    assert noticed < 6.0, noticed  # peer timeout 3 s; relay: 2 s + 100 step times; process check every 0.1 s
     m = read_metrics(tmp_path / "r")
     assert m["status"] == "failed" and "'pd'" in m["error"]
     r = read_result(tmp_path / "r")
