@@ -158,3 +158,16 @@ def test_no_launched_process_outlives_the_run(tmp_path):
                     left.append(pid)
     assert not left
     assert json.loads((tmp_path / "r" / "metrics.json").read_text())["status"] == "ok"
+
+
+def test_wave_case_configurations_1_2_reflect_and_3_to_5_coincide(tmp_path):
+    """Case 2, SPEC metrics: R of configurations 1-2 (Gamma_1 = dx cuts bonds) is ten times that of
+    3-5, which coincide. Measured: 1.45e-5 m vs 1.32e-6 m (FE 3.3e-3 / PD 1e-3)."""
+    r = {}
+    for c in range(1, 6):
+        case = load_case("wave_propagation", [f"schwarz.config_case={c}"])
+        r[c] = run_case(case, "schwarz", tmp_path / f"c{c}", RunOptions(quiet=True, transport="inproc"))["reflected_amplitude_R"]
+    assert r[1] == r[2] and r[3] == r[4]
+    assert r[5] == pytest.approx(r[3], rel=1e-9)
+    assert r[1] > 10 * r[3]
+    assert r[3] < 0.02 * 1e-4
