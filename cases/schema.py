@@ -117,6 +117,9 @@ class SchwarzCfg(_Strict):
     omega: float = Field(1.0, gt=0, le=1.0, description="(initial) under-relaxation factor")
     variant: Literal["gauss-seidel", "jacobi"] = "gauss-seidel"
     fe_integrator: Literal["explicit", "newmark"] = "explicit"
+    pd_integrator: Literal["explicit", "newmark"] = Field(
+        "explicit", description="'newmark' too: both implicit, so time.dt may exceed the explicit critical step"
+    )
 
     @model_validator(mode="after")
     def _case_sets_gammas(self) -> SchwarzCfg:

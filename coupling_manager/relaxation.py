@@ -27,7 +27,7 @@ class ConstantRelaxation:
 class AitkenRelaxation(ConstantRelaxation):
     """Dynamic omega from the last two residuals; the first iteration of a step uses omega0."""
 
-    def __init__(self, omega: float, omega_max: float = 1.0):
+    def __init__(self, omega: float, omega_max: float = 5.0):
         super().__init__(omega)
         self.omega_max = omega_max
         self._r_prev: np.ndarray | None = None

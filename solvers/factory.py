@@ -110,7 +110,12 @@ def build_pd(case: Case, role: str = "reference", name: str | None = None) -> Li
         fixed.append(n_fict)
     layers = {ln: (role_, np.asarray(idx) + n_fict) for ln, (role_, idx) in layers.items()}
     tip = x.size - 1
-    return LinearExplicitSolver(
+    cls = LinearExplicitSolver
+    if role == "schwarz" and case.schwarz.pd_integrator == "newmark":
+        from solvers.newmark import NewmarkSolver
+
+        cls = NewmarkSolver
+    return cls(
         kind="pd",
         name=name or f"pd-{role}",
         x=x,

@@ -10,7 +10,11 @@ import scipy.sparse.linalg as spla
 
 
 class UnstableTimeStepError(ValueError):
-    """The requested time step exceeds a solver's critical time step."""
+    """The requested time step exceeds a solver's critical time step (both in s, as attributes)."""
+
+    def __init__(self, message: str, dt: float = float("nan"), dt_critical: float = float("nan")):
+        super().__init__(message)
+        self.dt, self.dt_critical = dt, dt_critical
 
 
 def max_frequency_squared(mass: np.ndarray, stiffness: sp.spmatrix, free: np.ndarray) -> float:
@@ -96,5 +100,6 @@ def check_time_step(dt: float, dt_critical: float, who: str) -> None:
     if dt > dt_critical:
         raise UnstableTimeStepError(
             f"{who}: time step dt = {dt:.6g} s exceeds the critical time step "
-            f"dt_crit = {dt_critical:.6g} s of explicit central differences; choose dt <= {dt_critical:.6g} s"
+            f"dt_crit = {dt_critical:.6g} s of explicit central differences; choose dt <= {dt_critical:.6g} s",
+            dt, dt_critical,
         )

@@ -171,3 +171,22 @@ def test_wave_case_configurations_1_2_reflect_and_3_to_5_coincide(tmp_path):
     assert r[5] == pytest.approx(r[3], rel=1e-9)
     assert r[1] > 10 * r[3]
     assert r[3] < 0.02 * 1e-4
+
+
+def test_both_implicit_with_100x_larger_steps_iterates_and_aitken_accelerates(tmp_path):
+    """FE and PD both Newmark at dt = 1.5e-5 s (100x the case's, 14x PD's explicit limit): the
+    iteration does real work (measured 15.0 iterations per step with omega = 1, 35.4 with 0.5) and
+    Aitken cuts it to 2.6; all converge within eps to the same answer. The PD reference runs at an
+    exact fraction of dt (explicit)."""
+    base = ["time.t_end=6e-3", "time.snapshot_times=[6e-3]", "metrics.tip_windows=[5e-3]", "time.dt=1.5e-5",
+            "schwarz.fe_integrator='newmark'", "schwarz.pd_integrator='newmark'", "schwarz.max_iterations=200"]
+    runs = {}
+    for name, extra in (("const", []), ("aitken", ["schwarz.relaxation='aitken'"])):
+        case = load_case("free_vibration", base + extra)
+        runs[name] = run_case(case, "schwarz", tmp_path / name, RunOptions(quiet=True, transport="inproc"))
+        rows = [r.split() for r in (tmp_path / name / "iterations.log").read_text().splitlines() if r.strip() and r.split()[0].isdigit()]
+        assert max(float(r[2]) for r in rows) <= case.schwarz.eps
+    assert runs["const"]["iterations_mean"] > 5
+    assert runs["aitken"]["iterations_mean"] < 0.3 * runs["const"]["iterations_mean"]
+    assert runs["aitken"]["tip_error"] == pytest.approx(runs["const"]["tip_error"], rel=1e-3)
+    assert runs["aitken"]["tip_error_5ms"] < 1e-3  # Newmark at 100x dt, still close to the PD reference
