@@ -27,6 +27,11 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--transport", choices=("zmq", "inproc"), default="zmq", help="Schwarz: solver processes over ZeroMQ or in-process objects")
     p.add_argument("--fe", dest="fe_endpoint", default=None, help="Schwarz: connect to an FE solver already serving at this endpoint")
     p.add_argument("--pd", dest="pd_endpoint", default=None, help="Schwarz: connect to a PD solver already serving at this endpoint")
+    p.add_argument(
+        "--schwarz-mode", choices=("auto", "peer", "relay"), default="auto",
+        help="Schwarz: 'peer' = explicit solvers exchange directly, 'relay' = the manager carries every iteration "
+        "(per-step iterations.log); 'auto' picks peer when both solvers are explicit and relaxation is off",
+    )
     p.set_defaults(func=_cmd_run)
 
 
@@ -36,7 +41,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     case = load_case(args.case, args.overrides)
     method = args.method or default_method()
     out = args.out or Path("results") / f"{case.name}-{method}"
-    opts = RunOptions(quiet=args.quiet, transport=args.transport, fe_endpoint=args.fe_endpoint, pd_endpoint=args.pd_endpoint)
+    extra = {} if args.schwarz_mode == "auto" else {"schwarz_mode": args.schwarz_mode}
+    opts = RunOptions(quiet=args.quiet, transport=args.transport, fe_endpoint=args.fe_endpoint, pd_endpoint=args.pd_endpoint, extra=extra)
     try:
         metrics = run_case(case, method, out, opts)
     except RunFailed as err:

@@ -232,7 +232,11 @@ def compute_metrics(case: Case, method: str, res: dict, zone: tuple[float, float
 # -- the whole run --------------------------------------------------------------------------
 @dataclass
 class RunOptions:
-    """How to run: transport for Schwarz, endpoints of external solvers, progress."""
+    """How to run: transport for Schwarz, endpoints of external solvers, progress.
+
+    ``extra`` (Schwarz): ``schwarz_mode`` ('peer' | 'relay'), ``peer_timeout_s`` (s),
+    ``peer_endpoint`` (where PD binds the direct link), ``pin_cpus`` ({'fe': 0, 'pd': 1}).
+    """
 
     quiet: bool = False
     transport: str = "zmq"
