@@ -86,7 +86,10 @@ def wait_ready(launched: Launched, startup_timeout: float = 60.0) -> Launched:
     text = line.decode(errors="replace").strip()
     if not text.startswith("PDFE-SERVING "):
         launched.stop()
-        raise RuntimeError(f"solver process {launched.name!r} did not start (exit code {proc.poll()}):\n{launched.stderr_tail()}")
+        code = proc.poll()
+        if code == 2:  # the child refused its input (same checks as in process): an input error here too
+            raise ValueError(f"solver process {launched.name!r} refused the case:\n{launched.stderr_tail()}")
+        raise RuntimeError(f"solver process {launched.name!r} did not start (exit code {code}):\n{launched.stderr_tail()}")
     launched.endpoint = text.split(" ", 1)[1]
     return launched
 

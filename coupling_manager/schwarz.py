@@ -310,6 +310,10 @@ def _open_endpoints(case: Case, options, workdir: Path, log: logging.Logger):
     from solvers.factory import build_fe, build_pd
 
     launched: list[Launched] = []
+    if not (options.fe_endpoint and options.pd_endpoint):
+        from solvers.subdomains import schwarz_layout
+
+        schwarz_layout(case)  # a bad layout is an input error: say so here, not from a child process
     if options.transport == "inproc" and not (options.fe_endpoint or options.pd_endpoint):
         return InprocEndpoint(build_fe(case, "schwarz"), "fe"), InprocEndpoint(build_pd(case, "schwarz"), "pd"), launched
     eps = {}
@@ -325,7 +329,7 @@ def _open_endpoints(case: Case, options, workdir: Path, log: logging.Logger):
     try:
         for la in launched:
             wait_ready(la)
-    except RuntimeError:
+    except (RuntimeError, ValueError):
         for la in launched:
             la.stop(grace=0.0)
         raise

@@ -73,3 +73,17 @@ def test_case_toml_of_an_older_version_still_loads(tmp_path):
     p.write_text(text)
     with pytest.warns(UserWarning, match="fe_dt_factor"):
         assert load_case(p).schwarz.overlap == 0.0
+
+
+@pytest.mark.parametrize(
+    "override,expected",
+    [("fe.dx=1e-4", ["dx_FE >= dx_PD", "0.0001"]), ("time.dt=5e-6", ["'fe'", "5e-06", "2.79"])],
+)
+def test_bad_schwarz_input_exits_2_before_writing(tmp_path, capsys, override, expected):
+    """A layout or dt the solver processes would refuse is an input error too (exit 2, nothing written)."""
+    out = tmp_path / "never"
+    assert main(["run", "free_vibration", "--method", "schwarz", "--out", str(out), "--set", override, "--quiet"]) == EXIT_BAD_INPUT
+    err = capsys.readouterr().err
+    for word in expected:
+        assert word in err, (word, err)
+    assert not out.exists()
