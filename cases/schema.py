@@ -117,6 +117,11 @@ class SchwarzCfg(_Strict):
     omega: float = Field(1.0, gt=0, le=1.0, description="(initial) under-relaxation factor")
     variant: Literal["gauss-seidel", "jacobi"] = "gauss-seidel"
     fe_integrator: Literal["explicit", "newmark"] = "explicit"
+    fe_substeps: int = Field(
+        1, ge=1,
+        description="FE time step = fe_substeps * time.dt; PD subcycles each FE step (a window), its Gamma_1 data "
+        "interpolated linearly in time, the window iterated with checkpoints (Gauss-Seidel, relay)",
+    )
     pd_integrator: Literal["explicit", "newmark"] = Field(
         "explicit", description="'newmark' too: both implicit, so time.dt may exceed the explicit critical step"
     )

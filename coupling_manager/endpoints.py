@@ -41,7 +41,8 @@ class InprocEndpoint:
 
     def hello(self) -> tuple[SolverInfo, list[str]]:
         info = self.solver.describe()
-        return info, ["advance-commit"] + (["peer-explicit"] if info.explicit_interface else [])
+        caps = ["advance-commit"] + (["peer-explicit"] if info.explicit_interface else [])
+        return info, caps + (["checkpoint"] if hasattr(self.solver, "save_checkpoint") else [])
 
     def describe(self) -> SolverInfo:
         return self.solver.describe()
@@ -59,7 +60,7 @@ class InprocEndpoint:
         out, self._pending = self._pending, None
         return out
 
-    def commit_send(self, step: int) -> None:
+    def commit_send(self, step: int, it: int = 0) -> None:
         self.solver.commit()
 
     def commit_recv(self, step: int) -> None:
@@ -67,6 +68,12 @@ class InprocEndpoint:
 
     def rollback(self, step: int) -> None:
         self.solver.rollback()
+
+    def checkpoint(self, step: int) -> None:
+        self.solver.save_checkpoint()
+
+    def restore(self, step: int, it: int = 0) -> None:
+        self.solver.restore_checkpoint()
 
     def fields(self) -> dict[str, np.ndarray]:
         return self.solver.fields()
@@ -145,14 +152,20 @@ class ZmqEndpoint:
     def advance_recv(self, step: int, it: int) -> dict[str, np.ndarray]:
         return self.recv(m.AdvanceReply)[1]
 
-    def commit_send(self, step: int) -> None:
-        self.send(m.CommitRequest(id=self._id(), step=step))
+    def commit_send(self, step: int, it: int = 0) -> None:
+        self.send(m.CommitRequest(id=self._id(), step=step, iter=it))
 
     def commit_recv(self, step: int) -> None:
         self.recv(m.CommitReply)
 
     def rollback(self, step: int) -> None:
         self.request(m.RollbackRequest(id=self._id(), step=step), model=m.CommitReply)
+
+    def checkpoint(self, step: int) -> None:
+        self.request(m.CheckpointRequest(id=self._id(), step=step), model=m.CommitReply)
+
+    def restore(self, step: int, it: int = 0) -> None:
+        self.request(m.RestoreRequest(id=self._id(), step=step, iter=it), model=m.CommitReply)
 
     def fields(self) -> dict[str, np.ndarray]:
         return {k: v.copy() for k, v in self.request(m.FieldsRequest(id=self._id()))[1].items()}

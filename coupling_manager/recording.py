@@ -27,6 +27,7 @@ class Recorder:
         self.steps = snapshot_steps(case)
         self._pending = sorted(set(self.steps))
         self.snaps: dict[int, list[dict[str, np.ndarray]]] = {}
+        self.actual: dict[int, int] = {}
         if 0 in self._pending:
             self.grab(0)
 
@@ -34,9 +35,11 @@ class Recorder:
         """The next step at which :meth:`grab` must be called, or None."""
         return self._pending[0] if self._pending else None
 
-    def grab(self, step: int) -> None:
-        """Store every solver's committed fields at ``step``."""
+    def grab(self, step: int, fields_step: int | None = None) -> None:
+        """Store every solver's committed fields for snapshot ``step``; ``fields_step`` is the step
+        they actually belong to when it differs (subcycled coupling: the window end)."""
         self.snaps[step] = [s.fields() for s in self.solvers]
+        self.actual[step] = step if fields_step is None else fields_step
         if self._pending and self._pending[0] == step:
             self._pending.pop(0)
 
@@ -60,7 +63,7 @@ class Recorder:
         strain = sum(h["strain"][rows] for h in hist)
         out["energy_kinetic"], out["energy_strain"], out["energy"] = kin, strain, kin + strain
         done = [s for s in self.steps if s in self.snaps]
-        out["snapshot_t"] = np.array([s * case.time.dt for s in done])
+        out["snapshot_t"] = np.array([self.actual.get(s, s) * case.time.dt for s in done])
         for k, (info, solver) in enumerate(zip(self.infos, self.solvers)):
             for sub in info.subdomains.values():
                 nodes = np.asarray(sub.nodes)

@@ -67,10 +67,14 @@ class SchwarzCoupling:
         for info in (fe_info, pd_info):
             if info.protocol_version != PROTOCOL_VERSION:
                 raise CouplingError(f"solver {info.name!r} speaks protocol {info.protocol_version}, the manager {PROTOCOL_VERSION}")
-        if not math.isclose(fe_info.dt, pd_info.dt, rel_tol=1e-12):
-            raise CouplingError(f"time steps differ: FE solver {fe_info.name!r} dt = {fe_info.dt:.6g} s, PD solver {pd_info.name!r} dt = {pd_info.dt:.6g} s")
-        if not math.isclose(fe_info.dt, case.time.dt, rel_tol=1e-12):
-            raise CouplingError(f"solvers use dt = {fe_info.dt:.6g} s but the case says time.dt = {case.time.dt:.6g} s")
+        self.substeps = sub = case.schwarz.fe_substeps
+        if not math.isclose(fe_info.dt, sub * pd_info.dt, rel_tol=1e-12):
+            raise CouplingError(
+                f"time steps do not match: FE solver {fe_info.name!r} dt = {fe_info.dt:.6g} s, PD solver {pd_info.name!r} "
+                f"dt = {pd_info.dt:.6g} s, expected FE dt = schwarz.fe_substeps ({sub}) x PD dt"
+            )
+        if not math.isclose(pd_info.dt, case.time.dt, rel_tol=1e-12):
+            raise CouplingError(f"solvers use dt = {pd_info.dt:.6g} s but the case says time.dt = {case.time.dt:.6g} s")
         self.fe_in, self.fe_out = _single_layer(fe_info, "input"), _single_layer(fe_info, "output")
         self.pd_in, self.pd_out = _single_layer(pd_info, "input"), _single_layer(pd_info, "output")
         x_fe_in = np.asarray(fe_info.layers[self.fe_in].x)
@@ -103,13 +107,25 @@ class SchwarzCoupling:
                 self.rows_fetched[k] += len(h["t"])
 
     def merged_histories(self) -> list[dict]:
-        """Both solvers' records over the rows both have (the last globally committed step)."""
+        """Both solvers' records over the time both have reached (the last globally committed step).
+
+        With subcycling the FE has one row per window: its energies are interpolated (linearly in
+        time) onto the PD rows, so that energies can be summed over one time axis.
+        """
         out = []
         for chunks in self.histories:
             if not chunks:
                 out.append({"step": np.zeros(0, dtype=np.int64), "t": np.zeros(0), "probes": np.zeros((0, 0)), "kinetic": np.zeros(0), "strain": np.zeros(0)})
                 continue
             out.append({k: np.concatenate([c[k] for c in chunks]) for k in chunks[0]})
+        if self.substeps > 1 and all(len(h["t"]) for h in out):
+            fe_h, pd_h = out
+            keep = pd_h["t"] <= fe_h["t"][-1] * (1 + 1e-12)
+            pd_h = {k: v[keep] for k, v in pd_h.items()}
+            fe_i = {"step": pd_h["step"], "t": pd_h["t"], "probes": np.zeros((pd_h["t"].size, fe_h["probes"].shape[1]))}
+            for k in ("kinetic", "strain"):
+                fe_i[k] = np.interp(pd_h["t"], fe_h["t"], fe_h[k])
+            return [fe_i, pd_h]
         n = min(len(h["t"]) for h in out)
         return [{k: v[:n] for k, v in h.items()} for h in out]
 
@@ -187,6 +203,65 @@ class SchwarzCoupling:
                 last_fetch = time.monotonic()
             if progress is not None and n % 500 == 0:
                 progress.update(500)
+        self.fetch_history()
+
+    def run_windows(self, n_steps: int, rec: Recorder, progress=None) -> None:
+        """Subcycled Gauss-Seidel: one FE step of m = fe_substeps PD steps per time window.
+
+        Per window: PD checkpoint; iterate { FE advances one step with the Gamma_2 guess at the
+        window end; its output gives Gamma_1 at the window end, interpolated linearly in time from
+        the window start for each PD substep; PD is restored to the checkpoint and advances and
+        commits its m substeps; its output at the window end is the new Gamma_2 } until the
+        Gamma_2 change is within eps; then FE commits. Snapshots are taken at the window end
+        nearest their step.
+        """
+        cfg = self.case.schwarz
+        fe, pd, msub = self.fe, self.pd, self.substeps
+        relax = make_relaxation(cfg.relaxation, cfg.omega)
+        g2 = map_interface(self.w_fe, pd.fields()["u"][self.pd_info.layers[self.pd_out].nodes])
+        g1_start = map_interface(self.w_pd, fe.fields()["u"][self.fe_info.layers[self.fe_out].nodes])
+        n_win = -(-n_steps // msub)
+        nxt = rec.next_snapshot_step()
+        for w in range(1, n_win + 1):
+            first = (w - 1) * msub  # PD step at the window start
+            pd.checkpoint(first)
+            relax.reset()
+            res = math.inf
+            for k in range(1, cfg.max_iterations + 1):
+                fe.advance_send(w, k, {self.fe_in: g2}, [self.fe_out])
+                g1_end = map_interface(self.w_pd, fe.advance_recv(w, k)[self.fe_out])
+                if k > 1:
+                    pd.restore(first, k)
+                for j in range(1, msub + 1):
+                    g1 = g1_start + (j / msub) * (g1_end - g1_start)
+                    pd.advance_send(first + j, k, {self.pd_in: g1}, [self.pd_out])
+                    p_out = pd.advance_recv(first + j, k)[self.pd_out]
+                    pd.commit_send(first + j, k)
+                    pd.commit_recv(first + j)
+                g_new = map_interface(self.w_fe, p_out)
+                r = g_new - g2
+                res = float(np.max(np.abs(r))) if r.size else 0.0
+                if cfg.convergence == "relative":
+                    res /= max(float(np.max(np.abs(g_new))), 1e-300)
+                if res <= cfg.eps:
+                    break
+                g2 = relax.update(g2, r)
+            else:
+                raise SolverFailure(
+                    "schwarz", f"window {w}: no convergence after {cfg.max_iterations} iterations (residual {res:.3e} > eps = {cfg.eps:.3e})",
+                    first + 1, cfg.max_iterations,
+                )
+            fe.commit_send(w)
+            fe.commit_recv(w)
+            g1_start = g1_end
+            end = w * msub
+            self.committed = end
+            self.rows.append((end, k, res, relax.omega))
+            while nxt is not None and nxt <= end:
+                rec.grab(nxt, fields_step=end)
+                nxt = rec.next_snapshot_step()
+            if progress is not None:
+                progress.update(msub)
         self.fetch_history()
 
     def _commit_both(self, n: int) -> None:
@@ -357,8 +432,14 @@ def run_schwarz(case: Case, options, log: logging.Logger):
             raise CouplingError(f"handshake failed: {err}") from None
         coupling = SchwarzCoupling(case, fe, pd, fi, pi, log)
         forced = options.extra.get("schwarz_mode")
-        peer_ok = coupling.explicit and "peer-explicit" in fcaps and "peer-explicit" in pcaps
+        peer_ok = coupling.explicit and "peer-explicit" in fcaps and "peer-explicit" in pcaps and cfg.fe_substeps == 1
         mode = forced or ("peer" if peer_ok and cfg.relaxation == "constant" and cfg.omega == 1.0 else "relay")
+        if cfg.fe_substeps > 1:
+            if "checkpoint" not in pcaps:
+                raise CouplingError(f"schwarz.fe_substeps = {cfg.fe_substeps} needs a PD solver with capability 'checkpoint'")
+            if cfg.variant != "gauss-seidel" or mode == "peer":
+                raise CouplingError("schwarz.fe_substeps > 1 runs Gauss-Seidel windows through the manager: use variant 'gauss-seidel'")
+            mode = "window"
         if mode == "peer" and not peer_ok:
             raise CouplingError("schwarz mode 'peer' needs two explicit solvers offering 'peer-explicit'")
         log.info(
@@ -378,6 +459,8 @@ def run_schwarz(case: Case, options, log: logging.Logger):
         try:
             if mode == "peer":
                 coupling.run_peer(case.n_steps, rec, bar)
+            elif mode == "window":
+                coupling.run_windows(case.n_steps, rec, bar)
             else:
                 coupling.run_relay(case.n_steps, rec, bar, piggyback="advance-commit" in fcaps and "advance-commit" in pcaps)
         except SolverFailure as err:

@@ -62,6 +62,18 @@ class RollbackRequest(Request):
     op: Literal["rollback"] = "rollback"
 
 
+class CheckpointRequest(Request):
+    """Optional capability ``checkpoint``: remember the committed state (no trial pending)."""
+
+    op: Literal["checkpoint"] = "checkpoint"
+
+
+class RestoreRequest(Request):
+    """Return to the checkpointed state; the steps committed since are forgotten."""
+
+    op: Literal["restore"] = "restore"
+
+
 class FieldsRequest(Request):
     """Committed fields x, u, v, a (all nodes)."""
 
@@ -123,7 +135,8 @@ class RunRequest(Request):
 REQUESTS: dict[str, type[Request]] = {
     m.model_fields["op"].default: m
     for m in (
-        HelloRequest, AdvanceRequest, CommitRequest, RollbackRequest, FieldsRequest, EnergiesRequest,
+        HelloRequest, AdvanceRequest, CommitRequest, RollbackRequest, CheckpointRequest, RestoreRequest,
+        FieldsRequest, EnergiesRequest,
         HistoryRequest, ShutdownRequest, PeerBindRequest, PeerConnectRequest, PeerSetupRequest, RunRequest,
     )
 }

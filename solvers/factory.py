@@ -76,7 +76,7 @@ def build_fe(case: Case, role: str = "reference", name: str | None = None, dt: f
         x=x,
         mass=m,
         stiffness=k,
-        dt=dt or case.time.dt,
+        dt=dt or (case.time.dt * (case.schwarz.fe_substeps if role == "schwarz" else 1)),
         fixed=[0],
         layers=layers,
         drive=end_drive(case, x.size - 1) if at_end else None,

@@ -90,6 +90,10 @@ class History:
             arr[: self._n] = old[: self._n]
             setattr(self, name, arr)
 
+    def truncate(self, rows: int) -> None:
+        """Forget every row from ``rows`` on."""
+        self._n = min(self._n, rows)
+
     def since(self, first_row: int = 0) -> dict[str, np.ndarray]:
         """Rows from ``first_row`` on, as copies: step, t, probes, kinetic, strain."""
         s = slice(first_row, self._n)
@@ -375,6 +379,28 @@ class LinearExplicitSolver(Solver):
         # input layers fall back to the committed values unless set again
         if self._presc_idx.size:
             self._presc_vals[:] = self._c.u[self._presc_idx]
+
+    # -- checkpoints: several committed steps can be undone (a time window of a subcycled coupling)
+    def save_checkpoint(self) -> None:
+        """Remember the committed state (call with no trial pending)."""
+        if self._trial:
+            raise CallOrderError(f"{self.name}: save_checkpoint() with a trial pending: commit() or rollback() first")
+        c = self._c
+        self._checkpoint = (c.u.copy(), c.v.copy(), c.a.copy(), c.strain, self.step_index, self.t, len(self.history), self._presc_vals.copy())
+
+    def restore_checkpoint(self) -> None:
+        """Return to the state of the last :meth:`save_checkpoint`, forgetting the steps since (history too)."""
+        cp = getattr(self, "_checkpoint", None)
+        if cp is None:
+            raise CallOrderError(f"{self.name}: restore_checkpoint() needs save_checkpoint() first")
+        u, v, a, strain, step, t, rows, presc = cp
+        c = self._c
+        c.u[:], c.v[:], c.a[:], c.strain = u, v, a, strain
+        self.step_index, self.t = step, t
+        self.history.truncate(rows)
+        self._presc_vals[:] = presc
+        self._trial = False
+        self._phase = 0
 
     def _record(self) -> None:
         c = self._c

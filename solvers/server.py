@@ -27,7 +27,7 @@ from protocols.wire import F64, FrameError, decode_header, encode, map_interface
 
 log = logging.getLogger("pdfe.server")
 
-MUTATING = {"advance", "commit", "rollback", "run"}
+MUTATING = {"advance", "commit", "rollback", "run", "checkpoint", "restore"}
 
 
 class _Fail(Exception):
@@ -170,6 +170,8 @@ class SolverServer:
         self.ready = True
         info = self.solver.describe()
         caps = ["advance-commit"] + (["peer-explicit"] if self.explicit else [])
+        if hasattr(self.solver, "save_checkpoint"):
+            caps.append("checkpoint")
         return encode(m.HelloReply(id=req.id, protocol_version=PROTOCOL_VERSION, info=info, capabilities=caps)), False
 
     def _expect_next(self, req) -> None:
@@ -209,6 +211,20 @@ class SolverServer:
 
     def _op_rollback(self, req: m.RollbackRequest, arrays):
         self.solver.rollback()
+        return encode(m.CommitReply(id=req.id, step=self.committed, t=self._t())), False
+
+    def _op_checkpoint(self, req: m.CheckpointRequest, arrays):
+        if not hasattr(self.solver, "save_checkpoint"):
+            raise _Fail("unsupported", "this solver keeps no checkpoints")
+        self.solver.save_checkpoint()
+        self._checkpoint_step = self.committed
+        return encode(m.CommitReply(id=req.id, step=self.committed, t=self._t())), False
+
+    def _op_restore(self, req: m.RestoreRequest, arrays):
+        if getattr(self, "_checkpoint_step", None) is None:
+            raise _Fail("call_order", "restore needs a checkpoint first")
+        self.solver.restore_checkpoint()
+        self.committed = self._checkpoint_step
         return encode(m.CommitReply(id=req.id, step=self.committed, t=self._t())), False
 
     def _op_fields(self, req, arrays):

@@ -190,3 +190,22 @@ def test_both_implicit_with_100x_larger_steps_iterates_and_aitken_accelerates(tm
     assert runs["aitken"]["iterations_mean"] < 0.3 * runs["const"]["iterations_mean"]
     assert runs["aitken"]["tip_error"] == pytest.approx(runs["const"]["tip_error"], rel=1e-3)
     assert runs["aitken"]["tip_error_5ms"] < 1e-3  # Newmark at 100x dt, still close to the PD reference
+
+
+def test_subcycled_fe_windows_over_zeromq_equal_inproc_and_follow_pd(tmp_path):
+    """One Newmark FE step per 10 PD steps: each window is iterated with PD checkpoints and Gamma_1
+    interpolated in time; ZeroMQ == in process bit for bit, the result follows the PD reference."""
+    base = ["time.t_end=4e-4", "time.snapshot_times=[2e-4, 4e-4]", "metrics.tip_windows=[]", "coupling.x_interface=0.9",
+            "schwarz.fe_integrator='newmark'", "schwarz.fe_substeps=10", "schwarz.eps=0"]
+    case = load_case("free_vibration", base)
+    mz = run_case(case, "schwarz", tmp_path / "zmq", RunOptions(quiet=True))
+    mi = run_case(case, "schwarz", tmp_path / "in", RunOptions(quiet=True, transport="inproc"))
+    assert mz["schwarz_mode"] == mi["schwarz_mode"] == "window"
+    _same(read_result(tmp_path / "zmq"), read_result(tmp_path / "in"))
+    assert mi["iterations_mean"] > 2  # real iterations per window
+    assert mi["tip_error"] < 2e-4  # measured 7.5e-5 u0
+    runs = {}
+    for name, extra in (("const", ["schwarz.omega=0.5"]), ("aitken", ["schwarz.omega=0.5", "schwarz.relaxation='aitken'"])):
+        c = load_case("free_vibration", [*base[:-1], "schwarz.eps=1e-13", *extra])
+        runs[name] = run_case(c, "schwarz", tmp_path / name, RunOptions(quiet=True, transport="inproc"))
+    assert runs["aitken"]["iterations_mean"] < 0.5 * runs["const"]["iterations_mean"]
