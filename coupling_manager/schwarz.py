@@ -129,6 +129,13 @@ class SchwarzCoupling:
         n = min(len(h["t"]) for h in out)
         return [{k: v[:n] for k, v in h.items()} for h in out]
 
+    def _residual(self, r: np.ndarray, g_new: np.ndarray) -> float:
+        """max |r| (m), or relative to max |g_new| with ``schwarz.convergence = 'relative'``."""
+        res = float(np.max(np.abs(r))) if r.size else 0.0
+        if self.case.schwarz.convergence == "relative":
+            res /= max(float(np.max(np.abs(g_new))), 1e-300)
+        return res
+
     # -- relay mode: the manager carries every iteration ------------------------------------------
     def run_relay(self, n_steps: int, rec: Recorder, progress=None, piggyback: bool = True) -> None:
         """Manager-carried iterations; ``piggyback``: both solvers accept ``commit_step`` in advance."""
@@ -172,9 +179,7 @@ class SchwarzCoupling:
                     self.committed = pending
                     pending = None
                 r = g_new - g_old
-                res = float(np.max(np.abs(r))) if r.size else 0.0
-                if cfg.convergence == "relative":
-                    res /= max(float(np.max(np.abs(g_new))), 1e-300)
+                res = self._residual(r, g_new)
                 if res <= cfg.eps:
                     break
                 g = relax.update(g_old, r)
@@ -240,9 +245,7 @@ class SchwarzCoupling:
                     pd.commit_recv(first + j)
                 g_new = map_interface(self.w_fe, p_out)
                 r = g_new - g2
-                res = float(np.max(np.abs(r))) if r.size else 0.0
-                if cfg.convergence == "relative":
-                    res /= max(float(np.max(np.abs(g_new))), 1e-300)
+                res = self._residual(r, g_new)
                 if res <= cfg.eps:
                     break
                 g2 = relax.update(g2, r)

@@ -209,3 +209,17 @@ def test_subcycled_fe_windows_over_zeromq_equal_inproc_and_follow_pd(tmp_path):
         c = load_case("free_vibration", [*base[:-1], "schwarz.eps=1e-13", *extra])
         runs[name] = run_case(c, "schwarz", tmp_path / name, RunOptions(quiet=True, transport="inproc"))
     assert runs["aitken"]["iterations_mean"] < 0.5 * runs["const"]["iterations_mean"]
+
+
+def test_relative_convergence_measure(tmp_path):
+    """eps relative to max |Gamma_2 data|: every logged residual is within it and the answer matches
+    the absolute measure's."""
+    base = ["time.t_end=1e-3", "time.snapshot_times=[1e-3]", "metrics.tip_windows=[]", "coupling.x_interface=0.9",
+            "schwarz.fe_integrator='newmark'"]
+    rel = run_case(load_case("free_vibration", base + ["schwarz.convergence='relative'", "schwarz.eps=1e-10"]),
+                   "schwarz", tmp_path / "rel", RunOptions(quiet=True, transport="inproc"))
+    ab = run_case(load_case("free_vibration", base), "schwarz", tmp_path / "abs", RunOptions(quiet=True, transport="inproc"))
+    rows = [r.split() for r in (tmp_path / "rel" / "iterations.log").read_text().splitlines() if r.strip() and r.split()[0].isdigit()]
+    assert max(float(r[2]) for r in rows) <= 1e-10
+    assert "relative" in (tmp_path / "rel" / "iterations.log").read_text().splitlines()[0]
+    assert rel["tip_error"] == pytest.approx(ab["tip_error"], rel=1e-6)
