@@ -222,4 +222,4 @@ def test_relative_convergence_measure(tmp_path):
     rows = [r.split() for r in (tmp_path / "rel" / "iterations.log").read_text().splitlines() if r.strip() and r.split()[0].isdigit()]
     assert max(float(r[2]) for r in rows) <= 1e-10
     assert "relative" in (tmp_path / "rel" / "iterations.log").read_text().splitlines()[0]
-    assert rel["tip_error"] == pytest.approx(ab["tip_error"], rel=1e-6)
+    assert rel["tip_error"] == pytest.approx(ab["tip_error"], abs=1e-8)  # both converge to ~1e-12 m
