@@ -35,13 +35,6 @@ def _runs(s: dict | None) -> list[dict]:
     return [] if s is None else s["runs"]
 
 
-def _metric(s: dict | None, label_part: str, met: str):
-    for r in _runs(s):
-        if label_part in r["label"] and r["status"] == "ok":
-            return r["metrics"].get(met)
-    return None
-
-
 def _r_estimate(root: Path, study: str, label: str) -> float | None:
     """Impedance-mismatch estimate A1 |v_FE - v_PD| / (v_FE + v_PD) (m) of a case-2 run's grids."""
     try:
