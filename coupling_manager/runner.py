@@ -153,34 +153,44 @@ def reference_key(case: Case, model: str) -> str:
     return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:20]
 
 
-def reference_case(case: Case, model: str) -> Case:
-    """The case the ``model`` reference runs: the case itself, or, when its dt is above the explicit
-    reference's critical step (implicit coupled runs), the same case with dt / k (k the smallest
-    whole number that makes it stable) and the snapshot times moved onto the case's own steps, so
-    that every output and snapshot time of the coupled run is also one of the reference's."""
-    from solvers.stability import UnstableTimeStepError
+def _stable_reference_case(case: Case, dt_critical: float) -> Case:
+    """``case`` with dt / k (k the smallest whole number that makes the explicit reference stable)
+    and its snapshot times moved onto the case's own steps, so that every output and snapshot
+    time of the coupled run (implicit, large dt) is also one of the reference's."""
+    dt = case.time.dt
+    k = math.ceil(dt / (0.95 * dt_critical))
+    snaps = [round(ts / dt) * dt for ts in case.time.snapshot_times]
+    log.info("reference: dt = %.6g s is above its critical step %.6g s: runs with dt / %d", dt, dt_critical, k)
+    return case.model_copy(update={"time": case.time.model_copy(update={"dt": dt / k, "snapshot_times": snaps})})
 
-    try:
-        build_monolithic(case, model)
-        return case
-    except UnstableTimeStepError as err:
-        dt = case.time.dt
-        k = math.ceil(dt / (0.95 * err.dt_critical))
-        snaps = [round(ts / dt) * dt for ts in case.time.snapshot_times]
-        time_ = case.time.model_copy(update={"dt": dt / k, "snapshot_times": snaps})
-        log.info("%s reference: dt = %.6g s is above its critical step %.6g s: runs with dt / %d", model, dt, err.dt_critical, k)
-        return case.model_copy(update={"time": time_})
+
+def _cached(case: Case, model: str) -> tuple[Path, dict[str, np.ndarray] | None]:
+    path = _cache_dir() / f"reference-{model}-{reference_key(case, model)}.npz"
+    if path.is_file():
+        with np.load(path) as z:
+            return path, {k: z[k] for k in z.files}
+    return path, None
 
 
 def reference_result(case: Case, model: str) -> dict[str, np.ndarray]:
     """The FE or PD reference of ``case`` on the case's own grid (cached on disk), at the case's dt
-    when that is stable for the explicit reference, else at an exact fraction of it."""
-    case = reference_case(case, model)
-    path = _cache_dir() / f"reference-{model}-{reference_key(case, model)}.npz"
-    if path.is_file():
-        with np.load(path) as z:
-            return {k: z[k] for k in z.files}
-    res = run_monolithic(case, build_monolithic(case, model), quiet=True, desc=f"{model} reference")
+    when that is stable for the explicit reference, else at an exact fraction of it.
+
+    The solver is built (critical-dt eigenvalue included) only on a cache miss, and only once."""
+    from solvers.stability import UnstableTimeStepError
+
+    path, res = _cached(case, model)
+    if res is not None:
+        return res
+    try:
+        solver = build_monolithic(case, model)
+    except UnstableTimeStepError as err:
+        case = _stable_reference_case(case, err.dt_critical)
+        path, res = _cached(case, model)
+        if res is not None:
+            return res
+        solver = build_monolithic(case, model)
+    res = run_monolithic(case, solver, quiet=True, desc=f"{model} reference")
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(f".{os.getpid()}.tmp")
     with open(tmp, "wb") as fh:
