@@ -34,9 +34,8 @@ def effective_operator(
         e[np.arange(len(nodes)), idx] = 1.0
         return e
 
-    g2 = w_fe @ layer_map(pos_p, fe_layer := pd.layer_info[pd_out].nodes)  # FE Gamma_2 values from z
+    g2 = w_fe @ layer_map(pos_p, pd.layer_info[pd_out].nodes)  # FE Gamma_2 values from z
     g1 = w_pd @ layer_map(pos_f, fe.layer_info[fe_out].nodes)  # PD Gamma_1 values from z
-    del fe_layer
     a = np.zeros((n, n))
     for solver, rows_pos, idx, g, in_name in ((fe, np.arange(nF), F, g2, fe_in), (pd, nF + np.arange(nP), P, g1, pd_in)):
         k = solver.stiffness.tocsr()
