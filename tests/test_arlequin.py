@@ -124,7 +124,7 @@ def test_free_free_blend_conserves_momentum_and_energy(grid):
     m = assemble(case, kappa_node=1e4)
     rng = np.random.default_rng(1)
     n = m.mass.size
-    dt = 0.25 * critical_dt(m, np.ones(n, dtype=bool))
+    dt = 0.5 * critical_dt(m, np.ones(n, dtype=bool))
     s = LinearExplicitSolver(kind="arlequin", name="ff", x=m.x, mass=m.mass, stiffness=m.stiffness, dt=dt,
                              u0=1e-4 * rng.standard_normal(n), v0=1e-2 * rng.standard_normal(n) + 0.3,
                              subdomains={"fe": ("fe", m.fe_dofs), "pd": ("pd", m.pd_dofs)})
@@ -138,8 +138,8 @@ def test_free_free_blend_conserves_momentum_and_energy(grid):
     p = np.dot(m.mass, s.fields()["v"])
     assert abs(p - p0) < 1e-12 * np.dot(m.mass, np.abs(s.fields()["v"]))
     es = np.array(es)
-    # white-noise data at dt = dt_crit / 4: the scheme conserves a shadow energy, so E oscillates
-    # by O((omega dt)^2) but does not grow
+    # white-noise data at dt = dt_crit / 2: the scheme conserves a shadow energy, so E oscillates
+    # by O((omega dt)^2) (measured 5.5 %) but does not grow
     assert np.max(np.abs(es - e0)) < 0.1 * e0
     assert es[200:].max() <= 1.01 * es[:200].max()
 

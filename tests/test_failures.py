@@ -53,10 +53,14 @@ def _alive(pid: int) -> bool:
 
 
 @pytest.mark.parametrize(
-    "sig,what,mode",
-    [(signal.SIGKILL, "exited", None), (signal.SIGSTOP, "stopped answering", None), (signal.SIGSTOP, "no reply", "relay")],
+    "sig,what,mode,limit",
+    [  # measured 0.05 s (liveness check every 0.1 s), 3.0 s (peer timeout), 2.1 s (2 s + 100 step times)
+        (signal.SIGKILL, "exited", None, 1.0),
+        (signal.SIGSTOP, "stopped answering", None, 4.5),
+        (signal.SIGSTOP, "no reply", "relay", 4.5),
+    ],
 )
-def test_dead_or_hung_pd_solver_ends_the_run_quickly(tmp_path, sig, what, mode):
+def test_dead_or_hung_pd_solver_ends_the_run_quickly(tmp_path, sig, what, mode, limit):
     case = load_case("free_vibration", ["time.t_end=25e-3", "time.snapshot_times=[1.5e-4]", "metrics.tip_windows=[]"])
     done: dict = {}
     th = _sabotage("pd", sig, 2.0, done)
@@ -68,7 +72,7 @@ def test_dead_or_hung_pd_solver_ends_the_run_quickly(tmp_path, sig, what, mode):
     msg = str(err.value)
     assert "'pd'" in msg and "time step" in msg and "iteration" in msg and what in msg, msg
     print(f"{what}: noticed after {noticed:.2f} s")
-    assert noticed < 6.0, noticed  # peer timeout 3 s; relay: 2 s + 100 step times; process check every 0.1 s
+    assert noticed < limit, noticed
     m = read_metrics(tmp_path / "r")
     assert m["status"] == "failed" and "'pd'" in m["error"]
     r = read_result(tmp_path / "r")

@@ -110,7 +110,7 @@ def _energy_growth(tmp_path, mode, t_end):
 def test_extra_overlap_is_stable_over_25_ms_and_free_overlap_is_not(tmp_path):
     grow_owned, m = _energy_growth(tmp_path, "owned", 25e-3)
     # the summed subdomain energies count the layers twice, so they wobble by ~1 % (measured 1.2 %)
-    assert m["status"] == "ok" and grow_owned < 1.05
+    assert m["status"] == "ok" and grow_owned < 1.02
     assert m["tip_error"] < 0.01
     grow_free, _ = _energy_growth(tmp_path, "free", 25e-3)
     assert grow_free > 10  # the grid-scale mode of the free overlap blows up
