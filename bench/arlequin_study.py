@@ -11,9 +11,9 @@ from __future__ import annotations
 import sys
 import time
 
-from cases.loader import load_case
-from coupling_manager.runner import compute_metrics, run_monolithic
-from solvers.arlequin import assemble, build_arlequin, critical_dt, free_mask
+from pdfe.cases.loader import load_case
+from pdfe.coupling_manager.runner import compute_metrics, run_monolithic
+from pdfe.solvers.arlequin import assemble, build_arlequin, critical_dt, free_mask
 
 
 def reflected(overrides: list[str]) -> tuple[float, float]:

@@ -23,9 +23,9 @@ from pathlib import Path
 import numpy as np
 import zmq
 
-from cases import load_case
-from coupling_manager.endpoints import ZmqEndpoint
-from coupling_manager.runner import RunOptions, run_case
+from pdfe.cases import load_case
+from pdfe.coupling_manager.endpoints import ZmqEndpoint
+from pdfe.coupling_manager.runner import RunOptions, run_case
 
 ECHO = """
 import sys, zmq
@@ -77,7 +77,7 @@ def bench_case(name: str, overrides: list[str], repeat: int, out: Path) -> float
     steps = case.n_steps
     loops = {"inproc": [], "zmq": []}
     setups, msgs, waits = [], [], []
-    import coupling_manager.schwarz as sch
+    import pdfe.coupling_manager.schwarz as sch
 
     sch.ZmqEndpoint = CountingEndpoint  # count messages without touching the product code path
     for r in range(repeat):

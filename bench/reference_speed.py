@@ -11,10 +11,10 @@ import argparse
 import statistics
 import time
 
-from cases import load_case
-from coupling_manager.recording import Recorder
-from coupling_manager.runner import march
-from solvers.factory import build_fe, build_pd
+from pdfe.cases import load_case
+from pdfe.coupling_manager.recording import Recorder
+from pdfe.coupling_manager.runner import march
+from pdfe.solvers.factory import build_fe, build_pd
 
 
 def main() -> None:

@@ -16,9 +16,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from cases.loader import load_case
-from coupling_manager.runner import RunOptions, run_case
-from solvers.splice import build_splice, reflection_estimate
+from pdfe.cases.loader import load_case
+from pdfe.coupling_manager.runner import RunOptions, run_case
+from pdfe.solvers.splice import build_splice, reflection_estimate
 
 PAPER_R_5E4 = 0.65e-9  # m, paper Sect. 4.3.2 at dx = 5e-4 m
 

@@ -1,6 +1,9 @@
 """Benchmark cases (TOML files beside this module) and their validated schema."""
 
-from cases.loader import BUILTIN, DEFAULT_CASE, CaseError, case_to_toml, load_case, validate_case
-from cases.schema import Case
+if __name__ != "pdfe.cases":  # pragma: no cover - the folder is importable from a checkout's root
+    raise ImportError(f"this folder is installed as pdfe.cases: import pdfe.cases, not {__name__}")
+
+from pdfe.cases.loader import BUILTIN, DEFAULT_CASE, CaseError, case_to_toml, load_case, validate_case
+from pdfe.cases.schema import Case
 
 __all__ = ["BUILTIN", "DEFAULT_CASE", "Case", "CaseError", "case_to_toml", "load_case", "validate_case"]

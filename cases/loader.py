@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -9,7 +10,10 @@ from typing import Any
 import tomli_w
 from pydantic import ValidationError
 
-from cases.schema import Case
+from pdfe.cases.errors import CaseError, format_validation_error, read_toml
+from pdfe.cases.schema import Case
+
+__all__ = ["BUILTIN", "DEFAULT_CASE", "CaseError", "apply_overrides", "case_digest", "case_to_toml", "load_case", "validate_case"]
 
 CASES_DIR = Path(__file__).resolve().parent
 BUILTIN = {"free_vibration": CASES_DIR / "free_vibration.toml", "wave_propagation": CASES_DIR / "wave_propagation.toml"}
@@ -18,24 +22,6 @@ DEFAULT_CASE = "wave_propagation"
 #: fields that older versions wrote into case.toml and that no longer exist: dropped on load
 #: (with a warning) so that old result directories still repeat; any other unknown key is an error
 REMOVED_FIELDS = {("schwarz", "fe_dt_factor"): "FE subcycling was never implemented"}
-
-
-class CaseError(ValueError):
-    """A case could not be read or validated; the message names each bad field and value."""
-
-
-def _format_validation(err: ValidationError, source: str) -> str:
-    lines = [f"invalid case {source}:"]
-    for e in err.errors():
-        loc = ".".join(str(p) for p in e["loc"] if not str(p).startswith("function-")) or "(top level)"
-        msg = e["msg"]
-        if e["type"] == "extra_forbidden":
-            parent = loc.rsplit(".", 1)[0] if "." in loc else "(top level)"
-            msg = f"unknown key (not a field of section '{parent}')"
-        value = e.get("input")
-        shown = "" if e["type"] == "missing" or isinstance(value, dict) else f" = {value!r}"
-        lines.append(f"  {loc}{shown}: {msg}")
-    return "\n".join(lines)
 
 
 def resolve_case_path(case: str | Path | None) -> Path:
@@ -51,6 +37,11 @@ def resolve_case_path(case: str | Path | None) -> Path:
     if p.is_file():
         return p
     raise CaseError(f"case {s!r} not found: give a built-in case ({', '.join(sorted(BUILTIN))}), a .toml file or a result directory")
+
+
+def toml_value(v: Any) -> str:
+    """A Python value in TOML syntax (the right-hand side of an override)."""
+    return tomli_w.dumps({"v": v}).split("=", 1)[1].strip()
 
 
 def parse_override(text: str) -> tuple[list[str], Any]:
@@ -91,16 +82,19 @@ def validate_case(data: dict, source: str = "<dict>") -> Case:
     try:
         return Case.model_validate(data)
     except ValidationError as err:
-        raise CaseError(_format_validation(err, source)) from None
+        raise CaseError(format_validation_error(err, f"case {source}")) from None
 
 
-def load_case(case: str | Path | None = None, overrides: list[str] | None = None) -> Case:
-    """Load a built-in or file case, apply ``section.key=value`` overrides, validate."""
+def load_case(case: str | Path | None = None, overrides: list[str] | dict[str, Any] | None = None) -> Case:
+    """Load a built-in or file case, apply overrides, validate.
+
+    ``overrides``: ``["section.key=value", ...]`` (TOML values, as ``--set``) or
+    ``{"section.key": value}``.
+    """
+    if isinstance(overrides, dict):
+        overrides = [f"{k}={toml_value(v)}" for k, v in overrides.items()]
     path = resolve_case_path(case)
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as err:
-        raise CaseError(f"{path}: not valid TOML: {err}") from None
+    data = read_toml(path, "case")
     for (sec, key), why in REMOVED_FIELDS.items():
         if isinstance(data.get(sec), dict) and key in data[sec]:
             del data[sec][key]
@@ -116,3 +110,9 @@ def case_to_toml(case: Case) -> str:
     """The fully resolved case as TOML (``pdfe run DIR/case.toml`` repeats the run)."""
     data = case.model_dump(mode="json", exclude_none=True)
     return tomli_w.dumps(data)
+
+
+def case_digest(case: Case) -> str:
+    """``pdfe-case:`` + sha256 (hex) of the resolved case TOML: what a built-in solver reports at the
+    handshake, so the manager can tell that a solver was built from the very case it runs."""
+    return "pdfe-case:" + hashlib.sha256(case_to_toml(case).encode()).hexdigest()

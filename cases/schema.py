@@ -205,11 +205,21 @@ class Case(_Strict):
         return self.pd.horizon_factor * self.pd_dx
 
     @property
+    def pd_cells(self) -> int:
+        """Number of PD cells along the bar: round(L / pd.dx), at least 1."""
+        return max(1, round(self.geometry.L / self.pd.dx))
+
+    @property
+    def fe_cells(self) -> int:
+        """Number of FE elements along the bar: round(L / fe.dx), at least 1."""
+        return max(1, round(self.geometry.L / self.fe.dx))
+
+    @property
     def pd_dx(self) -> float:
         """PD spacing (m) adjusted so that L is a whole number of cells."""
-        return self.geometry.L / max(1, round(self.geometry.L / self.pd.dx))
+        return self.geometry.L / self.pd_cells
 
     @property
     def fe_dx(self) -> float:
         """FE element size (m) adjusted so that L is a whole number of elements."""
-        return self.geometry.L / max(1, round(self.geometry.L / self.fe.dx))
+        return self.geometry.L / self.fe_cells

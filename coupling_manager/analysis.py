@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from solvers.linear_explicit import LinearExplicitSolver
+from pdfe.solvers.linear_explicit import LinearExplicitSolver
 
 
 def effective_operator(

@@ -9,20 +9,8 @@ import math
 
 import numpy as np
 
-from cases.schema import Case
-
-
-def triangle_wave_tip(case: Case, t: np.ndarray) -> np.ndarray:
-    """Exact d'Alembert tip displacement (m) of the released pre-strained fixed-free bar.
-
-    Triangle wave between +u0 and -u0 with period 4L/c: u(L, t) = u0 (1 - 4 s) for the phase
-    s = (t mod T) / T in [0, 1/2], and u0 (4 s - 3) for s in [1/2, 1].
-    """
-    c = math.sqrt(case.material.E / case.material.rho)
-    period = 4.0 * case.geometry.L / c
-    s = np.mod(np.asarray(t, dtype=float), period) / period
-    u0 = case.loading.u0
-    return u0 * np.where(s <= 0.5, 1.0 - 4.0 * s, 4.0 * s - 3.0)
+from pdfe.cases.schema import Case
+from pdfe.coupling_manager.references import reference_result, travelling_wave, triangle_wave_tip
 
 
 def tip_error(case: Case, t: np.ndarray, tip: np.ndarray, tip_ref: np.ndarray) -> dict[str, float]:
@@ -95,3 +83,63 @@ def energy_drift(energy: np.ndarray) -> dict[str, float]:
         "energy_max_relative_deviation": float(np.max(np.abs(e - e[0])) / abs(e[0])),
         "energy_final_relative_change": float((e[-1] - e[0]) / abs(e[0])),
     }
+
+
+def compute_metrics(case: Case, method: str, res: dict, zone: tuple[float, float] | None) -> dict:
+    """SPEC metrics that apply to this case and method (references computed or read from the cache).
+
+    Free vibration: energy drift, tip error against the exact triangle wave and, for coupled
+    methods, against the PD reference. Wave propagation: the error of each subdomain against
+    the travelling wave before it reaches x = 0 and, for coupled methods, R and the transmitted
+    error against the references (``zone`` is the coupling zone, m).
+    """
+    out: dict = {}
+    t = res["t"]
+    coupled = method not in ("fe", "pd")
+    if case.loading.drive is None:  # free vibration
+        out.update(energy_drift(res["energy"]))
+        exact = tip_error(case, t, res["tip_u"], triangle_wave_tip(case, t))
+        out.update({k.replace("tip_error", "tip_error_vs_exact"): v for k, v in exact.items()})
+        if coupled:
+            ref = reference_result(case, "pd")
+            out.update(tip_error(case, t, res["tip_u"], np.interp(t, ref["t"], ref["tip_u"])))
+    else:
+        out.update(travelling_wave_errors(case, res))
+        if coupled and zone is not None:
+            fe_ref = reference_result(case, "fe") if "x_fe" in res else None
+            out.update(wave_metrics(case, res, reference_result(case, "pd"), fe_ref, zone))
+    if zone is not None:
+        out["coupling_zone"] = [float(zone[0]), float(zone[1])]
+    return out
+
+
+def travelling_wave_errors(case: Case, res: dict) -> dict[str, float]:
+    """max |u - g(t - (L - x)/c)| (m) per subdomain at each snapshot before the wave reaches x = 0."""
+    out = {}
+    t_back = case.geometry.L / math.sqrt(case.material.E / case.material.rho)
+    for k, ts in enumerate(res["snapshot_t"]):
+        if ts >= t_back:
+            continue
+        for model in ("fe", "pd"):
+            if f"x_{model}" in res:
+                x = res[f"x_{model}"]
+                err = np.max(np.abs(res[f"snap_{model}"][k] - travelling_wave(case, x, ts)))
+                out[f"travelling_wave_error_{model}_t{ts:.3g}"] = float(err)
+    return out
+
+
+def result_from(case: Case, method: str, outcome, log_text: str, wall: float):
+    """The :class:`~pdfe.coupling_manager.results.Result` of a finished run loop: its arrays, the
+    status, timings, method metrics and (when it ended well) the SPEC metrics."""
+    from pdfe.coupling_manager.results import Result
+
+    res = outcome.arrays
+    steps = int(round(res["t"][-1] / case.time.dt)) if len(res["t"]) else 0
+    metrics = {"case": case.name, "method": method, "status": outcome.status, "wall_seconds": wall, "steps": steps}
+    metrics["steps_per_second"] = steps / outcome.extra.get("loop_seconds", wall) if steps else 0.0
+    metrics.update(outcome.extra)
+    if outcome.status == "ok":
+        metrics.update(compute_metrics(case, method, res, outcome.zone))
+    else:
+        metrics["error"] = outcome.error
+    return Result(case, method, res, metrics, log_text, dict(outcome.files))

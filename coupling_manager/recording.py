@@ -1,11 +1,29 @@
-"""Collect what a run outputs (tip history, snapshots, energies) from one or more solvers."""
+"""What a run records between time steps: snapshots, progress, result arrays.
+
+Every run loop (the monolithic march and the Schwarz iterations) commits steps and tells a
+:class:`StepClock` so; the clock grabs the snapshots that are due, moves the progress bar and
+says how far the loop may run before it must come back (the next snapshot). The
+:class:`Recorder` turns the solvers' per-commit histories and the snapshots into the arrays
+of ``result.npz``.
+"""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from typing import Protocol
+
 import numpy as np
 
-from cases.schema import Case
-from protocols.solver_api import Solver
+from pdfe.cases.schema import Case
+from pdfe.protocols.lifecycle import SolverInfo
+
+
+class FieldSource(Protocol):
+    """Anything with committed fields and a per-commit history (a Solver or an endpoint)."""
+
+    def fields(self) -> dict[str, np.ndarray]: ...
+
+    def probe_history(self, first_row: int = 0) -> dict[str, np.ndarray]: ...
 
 
 def snapshot_steps(case: Case) -> list[int]:
@@ -13,17 +31,27 @@ def snapshot_steps(case: Case) -> list[int]:
     return [int(round(ts / case.time.dt)) for ts in case.time.snapshot_times]
 
 
+def empty_history(n_probes: int = 0) -> dict[str, np.ndarray]:
+    """A history with no rows (the shape of ``probe_history``)."""
+    return {"step": np.zeros(0, dtype=np.int64), "t": np.zeros(0), "probes": np.zeros((0, n_probes)), "kinetic": np.zeros(0), "strain": np.zeros(0)}
+
+
+def _squeeze(a: np.ndarray, dim: int) -> np.ndarray:
+    """Bars (dim = 1) keep the historic 1D layout of x and snapshots."""
+    return a[..., 0] if dim == 1 else a
+
+
 class Recorder:
     """Grabs subdomain snapshots at the snapshot steps and assembles ``result.npz`` arrays.
 
-    ``solvers`` are all solvers of the run; the bar end x = L is the probe of the solver
-    whose nodes reach L. Energies are summed over the solvers.
+    ``sources`` are all solvers (or endpoints) of the run, ``infos`` their descriptions; the bar
+    end x = L is the probe of the solver whose nodes reach L. Energies are summed over them.
     """
 
-    def __init__(self, case: Case, solvers: list[Solver]):
+    def __init__(self, case: Case, sources: Sequence[FieldSource], infos: Sequence[SolverInfo]):
         self.case = case
-        self.solvers = solvers
-        self.infos = [s.describe() for s in solvers]
+        self.sources = list(sources)
+        self.infos = list(infos)
         self.steps = snapshot_steps(case)
         self._pending = sorted(set(self.steps))
         self.snaps: dict[int, list[dict[str, np.ndarray]]] = {}
@@ -38,7 +66,7 @@ class Recorder:
     def grab(self, step: int, fields_step: int | None = None) -> None:
         """Store every solver's committed fields for snapshot ``step``; ``fields_step`` is the step
         they actually belong to when it differs (subcycled coupling: the window end)."""
-        self.snaps[step] = [s.fields() for s in self.solvers]
+        self.snaps[step] = [s.fields() for s in self.sources]
         self.actual[step] = step if fields_step is None else fields_step
         if self._pending and self._pending[0] == step:
             self._pending.pop(0)
@@ -46,7 +74,7 @@ class Recorder:
     def collect(self, histories: list[dict[str, np.ndarray]] | None = None) -> dict[str, np.ndarray]:
         """Result arrays: t, tip_u, snapshot_t, x_<model>, snap_<model>, energy (+ parts)."""
         case = self.case
-        hist = histories if histories is not None else [s.probe_history(0) for s in self.solvers]
+        hist = histories if histories is not None else [s.probe_history(0) for s in self.sources]
         n_rows = min(len(h["t"]) for h in hist)
         every = case.time.output_every
         rows = np.arange(0, n_rows, every)
@@ -56,7 +84,7 @@ class Recorder:
         L = case.geometry.L
         tip = None
         for info, h in zip(self.infos, hist):
-            if h["probes"].shape[1] and np.isclose(max(info.x), L):
+            if info.dim == 1 and h["probes"].shape[1] and np.isclose(info.x[:, 0].max(), L):
                 tip = h["probes"][rows, 0]
         out["tip_u"] = tip if tip is not None else np.full(rows.size, np.nan)
         kin = sum(h["kinetic"][rows] for h in hist)
@@ -64,11 +92,96 @@ class Recorder:
         out["energy_kinetic"], out["energy_strain"], out["energy"] = kin, strain, kin + strain
         done = [s for s in self.steps if s in self.snaps]
         out["snapshot_t"] = np.array([self.actual.get(s, s) * case.time.dt for s in done])
-        for k, (info, solver) in enumerate(zip(self.infos, self.solvers)):
+        for k, info in enumerate(self.infos):
             for sub in info.subdomains.values():
-                nodes = np.asarray(sub.nodes)
-                out[f"x_{sub.model}"] = np.asarray(info.x)[nodes]
-                out[f"snap_{sub.model}"] = (
-                    np.array([self.snaps[s][k]["u"][nodes] for s in done]) if done else np.zeros((0, nodes.size))
-                )
+                nodes = np.asarray(sub.nodes, dtype=np.int64)
+                out[f"x_{sub.model}"] = _squeeze(info.x[nodes], info.dim)
+                snaps = [self.snaps[s][k]["u"][nodes] for s in done]
+                shape = (0, nodes.size) + ((info.dim,) if info.dim > 1 else ())
+                out[f"snap_{sub.model}"] = _squeeze(np.array(snaps), info.dim) if done else np.zeros(shape)
         return out
+
+
+class Progress:
+    """A tqdm bar that appears only on runs longer than ~2 s (and never with ``quiet``)."""
+
+    def __init__(self, total: int, desc: str, quiet: bool):
+        self._bar = None
+        if not quiet:
+            from tqdm import tqdm
+
+            self._bar = tqdm(total=total, desc=desc, unit="step", delay=2.0, mininterval=0.5, leave=False)
+
+    def update(self, n: int) -> None:
+        if self._bar is not None:
+            self._bar.update(n)
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
+
+
+class StepClock:
+    """The bookkeeping every run loop does after it commits steps: snapshots that are due,
+    progress, and the furthest step the loop may reach before it must report back."""
+
+    def __init__(self, recorder: Recorder, n_steps: int, progress: Progress | None = None):
+        self.recorder = recorder
+        self.n_steps = n_steps
+        self.progress = progress
+        self.committed = 0
+
+    def limit(self, first: int, want: int) -> int:
+        """How many steps from ``first`` on (at most ``want``) a loop may run before reporting."""
+        m = min(want, self.n_steps - first + 1)
+        nxt = self.recorder.next_snapshot_step()
+        if nxt is not None and nxt >= first:
+            m = min(m, nxt - first + 1)
+        return max(m, 1)
+
+    def due(self, step: int) -> bool:
+        """True when ``step`` must be reported before the loop goes on (a snapshot step)."""
+        return self.recorder.next_snapshot_step() == step
+
+    def advanced(self, step: int, fields_step: int | None = None) -> None:
+        """Steps up to ``step`` are committed by every solver (the fields belong to ``fields_step``
+        when it differs, e.g. a subcycled window's end): grab snapshots due, move the bar."""
+        rec = self.recorder
+        nxt = rec.next_snapshot_step()
+        while nxt is not None and nxt <= step:
+            rec.grab(nxt, fields_step=fields_step)
+            nxt = rec.next_snapshot_step()
+        if self.progress is not None and step > self.committed:
+            self.progress.update(step - self.committed)
+        self.committed = max(self.committed, step)
+
+
+class LogCapture:
+    """Collect what the ``pdfe`` logger says while a run lasts (the result's ``run.log``)."""
+
+    def __init__(self, logger: str = "pdfe"):
+        import io
+        import logging
+
+        self._log = logging.getLogger(logger)
+        self._buf = io.StringIO()
+        self._handler = logging.StreamHandler(self._buf)
+        self._handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
+        self._level = self._log.level
+
+    def __enter__(self) -> LogCapture:
+        import logging
+
+        self._log.addHandler(self._handler)
+        if self._log.level == logging.NOTSET or self._log.level > logging.INFO:
+            self._log.setLevel(logging.INFO)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._log.removeHandler(self._handler)
+        self._log.setLevel(self._level)
+
+    @property
+    def text(self) -> str:
+        """Everything logged so far."""
+        return self._buf.getvalue()

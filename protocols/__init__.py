@@ -1,6 +1,9 @@
 """Solver lifecycle (``solver_api``) and the ZeroMQ/msgpack wire protocol built on it."""
 
-from protocols.solver_api import (
+if __name__ != "pdfe.protocols":  # pragma: no cover - the folder is importable from a checkout's root
+    raise ImportError(f"this folder is installed as pdfe.protocols: import pdfe.protocols, not {__name__}")
+
+from pdfe.protocols.lifecycle import (
     PROTOCOL_VERSION,
     CallOrderError,
     LayerInfo,

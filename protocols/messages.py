@@ -1,8 +1,13 @@
-"""Schemas of every request and reply of the solver protocol (see ``docs/protocol.md``).
+"""Schemas of every request and reply of the solver protocol, version 2 (``docs/protocol.md``).
 
 A message is a ZeroMQ multipart message: frame 0 is a msgpack map validated by one of the
 models below; the remaining frames are the raw little-endian float64 bytes of the arrays the
 map's ``arrays`` field lists, in that order, each with its shape. Nothing is pickled.
+
+The models are strict: integers must be msgpack integers (not floats or strings), booleans
+booleans, floats finite; a field that is not listed is an error. The field tables of
+``docs/protocol.md`` are generated from these models (``python -m pdfe.protocols.doc``), and a
+test checks that the page and the models agree.
 """
 
 from __future__ import annotations
@@ -11,195 +16,305 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from protocols.solver_api import PROTOCOL_VERSION, SolverInfo
+from pdfe.protocols.lifecycle import PROTOCOL_VERSION
+
+#: largest step index, iteration or count on the wire: every one must be exact as a float64 too
+MAX_INDEX = 2**53
+#: longest layer / op / client name, endpoint, key or message text on the wire (characters)
+MAX_NAME = 256
+MAX_TEXT = 4096
+#: bound of ``peer_timeout_s`` (s): long enough for any step a solver takes, short enough to notice a dead peer
+PEER_TIMEOUT_MAX_S = 600.0
 
 ArrayShapes = dict[str, list[int]]
+Name = str
+Index = int
+
+
+def _f(description: str, **kw):
+    return Field(description=description, **kw)
 
 
 class _Msg(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
 
 
 # -- requests ---------------------------------------------------------------------------------
 class Request(_Msg):
-    """Common fields: operation, request id, and the time-step / iteration the request is for.
+    """Common fields of every request."""
 
-    ``step`` is the index of the step the request concerns (the trial step n+1 for ``advance``
-    and ``commit``); ``iter`` the coupling iteration (1, 2, ...). A request repeated with the
-    same (op, step, iter) is answered from the reply cache and never executed twice.
-    """
+    op: str = _f("the operation")
+    id: int = _f("request id, echoed by the reply", ge=0, le=MAX_INDEX)
+    arrays: ArrayShapes = _f("name -> shape of each attached float64 data frame, in frame order", default_factory=dict)
 
-    op: str
-    id: int = Field(ge=0)
-    step: int = Field(0, ge=0)
-    iter: int = Field(0, ge=0)
-    arrays: ArrayShapes = Field(default_factory=dict)
+
+class SessionRequest(Request):
+    """A request inside a session: the token ``hello`` returned."""
+
+    session: str = _f("the session token of the hello reply", min_length=1, max_length=64)
 
 
 class HelloRequest(Request):
-    """Handshake: the client's protocol version and name. Must be the first request."""
+    """Handshake: opens a session (one controlling session at a time). Must be the first request."""
 
     op: Literal["hello"] = "hello"
-    protocol_version: int = PROTOCOL_VERSION
-    client: str = "pdfe-manager"
+    protocol_version: int = _f("the client's protocol version (2)", ge=1, le=1000)
+    client: str = _f("the client's name, for the solver's log", min_length=1, max_length=MAX_NAME)
+    observer: bool = _f("ask for a read-only session (fields, energies, history), if the solver allows observers", default=False)
 
 
-class AdvanceRequest(Request):
-    """set_interface for every array in ``arrays`` (input layers), step, get_interface for ``outputs``."""
+class ByeRequest(SessionRequest):
+    """End the session; the solver stays up and accepts a new hello."""
+
+    op: Literal["bye"] = "bye"
+
+
+class AdvanceRequest(SessionRequest):
+    """set_interface for every attached array (input layers, named after them), step, get_interface for ``outputs``."""
 
     op: Literal["advance"] = "advance"
-    outputs: list[str] = Field(default_factory=list)
-    commit_step: int | None = Field(
-        None, ge=1, description="first commit the pending trial as this step (= step - 1): saves a round trip per step"
+    step: int = _f("the trial step: last committed + 1", ge=1, le=MAX_INDEX)
+    iter: int = _f("the coupling iteration within the step (1, 2, ...)", ge=1, le=MAX_INDEX)
+    outputs: list[Name] = _f("output layers whose trial values the reply carries", default_factory=list, max_length=64)
+    commit_step: int | None = _f(
+        "capability advance-commit: first commit the pending trial as this step (= step - 1)", default=None, ge=1, le=MAX_INDEX
     )
 
 
-class CommitRequest(Request):
+class CommitRequest(SessionRequest):
+    """Accept the pending trial as step ``step``."""
+
     op: Literal["commit"] = "commit"
+    step: int = _f("the trial step being committed: last committed + 1", ge=1, le=MAX_INDEX)
+    iter: int = _f("the iteration that made the trial (the window iteration when subcycling)", ge=0, le=MAX_INDEX)
 
 
-class RollbackRequest(Request):
+class RollbackRequest(SessionRequest):
+    """Discard the pending trial (if any)."""
+
     op: Literal["rollback"] = "rollback"
+    step: int = _f("the trial step being discarded: last committed + 1", ge=1, le=MAX_INDEX)
 
 
-class CheckpointRequest(Request):
-    """Optional capability ``checkpoint``: remember the committed state (no trial pending)."""
+class CheckpointRequest(SessionRequest):
+    """Capability ``checkpoint``: remember the committed state (no trial may be pending)."""
 
     op: Literal["checkpoint"] = "checkpoint"
+    step: int = _f("the last committed step (the state being remembered)", ge=0, le=MAX_INDEX)
 
 
-class RestoreRequest(Request):
-    """Return to the checkpointed state; the steps committed since are forgotten."""
+class RestoreRequest(SessionRequest):
+    """Capability ``checkpoint``: return to the checkpointed state; the steps committed since are forgotten."""
 
     op: Literal["restore"] = "restore"
+    step: int = _f("the checkpointed step", ge=0, le=MAX_INDEX)
+    iter: int = _f("the iteration about to start", ge=1, le=MAX_INDEX)
 
 
-class FieldsRequest(Request):
-    """Committed fields x, u, v, a (all nodes)."""
+class StateGetRequest(SessionRequest):
+    """Capability ``state``: the committed state as arrays (restart data)."""
+
+    op: Literal["state_get"] = "state_get"
+    step: int = _f("the last committed step", ge=0, le=MAX_INDEX)
+
+
+class StateSetRequest(SessionRequest):
+    """Capability ``state``: replace the committed state by arrays from ``state_get`` (a restart)."""
+
+    op: Literal["state_set"] = "state_set"
+    step: int = _f("the step the state belongs to", ge=0, le=MAX_INDEX)
+
+
+class FieldsRequest(SessionRequest):
+    """Committed fields x, u, v, a (all nodes, [n, dim])."""
 
     op: Literal["fields"] = "fields"
 
 
-class EnergiesRequest(Request):
+class EnergiesRequest(SessionRequest):
+    """Committed energies (J)."""
+
     op: Literal["energies"] = "energies"
 
 
-class HistoryRequest(Request):
+class HistoryRequest(SessionRequest):
     """Rows of the per-commit probe/energy record from ``first_row`` on."""
 
     op: Literal["history"] = "history"
-    first_row: int = Field(0, ge=0)
+    first_row: int = _f("first row to send (row 0 = the initial state)", ge=0, le=MAX_INDEX)
 
 
-class ShutdownRequest(Request):
+class ShutdownRequest(SessionRequest):
+    """End the session and the solver process."""
+
     op: Literal["shutdown"] = "shutdown"
 
 
-class PeerBindRequest(Request):
-    """Optional capability ``peer-explicit``: bind a PAIR socket for direct interface exchange."""
+class PeerBindRequest(SessionRequest):
+    """Capability ``peer-explicit``: bind the solver's own PAIR socket for the direct data path."""
 
     op: Literal["peer_bind"] = "peer_bind"
-    endpoint: str = "tcp://127.0.0.1:*"
+    local: bool = _f("the peer runs on this host: bind an ipc endpoint in the solver's private directory", default=False)
+    peer_public_key: str = _f("the connecting peer's CURVE public key (its hello reply's peer_public_key); '' without CURVE", max_length=40)
 
 
-class PeerConnectRequest(Request):
-    """Connect the PAIR socket to the peer's bound endpoint."""
+class PeerConnectRequest(SessionRequest):
+    """Connect the PAIR socket to the endpoint the peer's ``peer_bind`` returned."""
 
     op: Literal["peer_connect"] = "peer_connect"
-    endpoint: str
+    endpoint: str = _f("the peer's endpoint, as its peer_bind reply gave it", min_length=6, max_length=MAX_NAME)
+    public_key: str = _f("the peer's CURVE public key (Z85, 40 characters) from its peer_bind reply; '' without CURVE", max_length=40)
 
 
-class PeerSetupRequest(Request):
-    """What to send and how to map what is received: arrays = {"weights": [n_in, n_peer_out]}.
-
-    Each step the solver sends its ``send_layer`` trial values and sets its ``recv_layer``
-    input to ``weights @ received``.
-    """
+class PeerSetupRequest(SessionRequest):
+    """What to send and how to map what is received: arrays = {"weights": [n_recv_nodes, n_peer_send_nodes]}."""
 
     op: Literal["peer_setup"] = "peer_setup"
-    send_layer: str
-    recv_layer: str
-    peer_timeout_s: float = Field(5.0, gt=0)
+    send_layer: Name = _f("the output layer sent to the peer each step", min_length=1, max_length=MAX_NAME)
+    recv_layer: Name = _f("the input layer set from the peer's values each step", min_length=1, max_length=MAX_NAME)
+    peer_shape: list[int] = _f("shape [n_nodes, dim] of the peer's send layer values", min_length=2, max_length=2)
+    peer_timeout_s: float = _f("longest wait for the peer's frame (s)", gt=0, le=PEER_TIMEOUT_MAX_S)
 
 
-class RunRequest(Request):
-    """Advance and commit ``n_steps`` steps, exchanging interface data with the peer each step.
-
-    ``step`` is the first step to compute (last committed + 1).
-    """
+class RunRequest(SessionRequest):
+    """Advance and commit ``n_steps`` steps, exchanging interface data with the peer each step."""
 
     op: Literal["run"] = "run"
-    n_steps: int = Field(ge=1)
+    step: int = _f("the first step to compute: last committed + 1", ge=1, le=MAX_INDEX)
+    n_steps: int = _f("number of steps", ge=1, le=10**9)
 
 
 REQUESTS: dict[str, type[Request]] = {
     m.model_fields["op"].default: m
     for m in (
-        HelloRequest, AdvanceRequest, CommitRequest, RollbackRequest, CheckpointRequest, RestoreRequest,
-        FieldsRequest, EnergiesRequest,
-        HistoryRequest, ShutdownRequest, PeerBindRequest, PeerConnectRequest, PeerSetupRequest, RunRequest,
+        HelloRequest, ByeRequest, AdvanceRequest, CommitRequest, RollbackRequest, CheckpointRequest, RestoreRequest,
+        StateGetRequest, StateSetRequest, FieldsRequest, EnergiesRequest, HistoryRequest, ShutdownRequest,
+        PeerBindRequest, PeerConnectRequest, PeerSetupRequest, RunRequest,
     )
 }
+#: ops that change the solver's state (refused to observers and to clients without the session)
+MUTATING = frozenset({"advance", "commit", "rollback", "checkpoint", "restore", "state_set", "run", "peer_bind", "peer_connect", "peer_setup", "shutdown"})
+#: ops whose reply is cached per session, so a retried request is never executed twice
+CACHED = frozenset({"advance", "commit", "rollback", "checkpoint", "restore", "state_set", "run"})
 
 
 # -- replies ----------------------------------------------------------------------------------
 class Reply(_Msg):
-    ok: bool = True
-    id: int = Field(ge=0)
-    arrays: ArrayShapes = Field(default_factory=dict)
+    """Common fields of every successful reply."""
+
+    ok: Literal[True] = True
+    id: int = _f("the request's id", ge=0, le=MAX_INDEX)
+    arrays: ArrayShapes = _f("name -> shape of each attached float64 data frame, in frame order", default_factory=dict)
+
+
+class Limits(_Msg):
+    """What the solver accepts."""
+
+    max_message_bytes: int = _f("largest message (all frames) the solver accepts", ge=1)
+    peer_timeout_max_s: float = _f("bound of peer_timeout_s (s)", gt=0)
 
 
 class HelloReply(Reply):
-    protocol_version: int
-    info: SolverInfo
-    capabilities: list[str] = Field(default_factory=list)
+    """The session token, the solver's description and its capabilities; arrays: ``x`` [n, dim] (m)."""
+
+    protocol_version: int = _f("the solver's protocol version (2)")
+    session: str = _f("the session token every further request must carry", min_length=1, max_length=64)
+    observer: bool = _f("true for a read-only session")
+    info: dict = _f("the SolverInfo map (see 'The hello info')")
+    capabilities: list[str] = _f("optional capabilities offered", default_factory=list)
+    limits: Limits
+    peer_public_key: str = _f("the solver's CURVE public key for the direct data path; '' without CURVE", default="")
 
 
 class AdvanceReply(Reply):
-    """Output layer values travel as arrays named after their layers."""
+    """Arrays: the requested output layers' trial values, named after them, [n_layer, dim] (m)."""
+
+    step: int = _f("the trial step computed")
 
 
-class CommitReply(Reply):
-    step: int = Field(ge=0, description="index of the last committed step")
-    t: float
+class StepReply(Reply):
+    """Reply of commit, rollback, checkpoint, restore and state_set."""
+
+    step: int = _f("the last committed step after the operation", ge=0)
+    t: float = _f("its time (s)")
+
+
+class StateReply(StepReply):
+    """Arrays: the solver's state (names and shapes of its own choosing; state_set takes them back)."""
+
+
+class FieldsReply(Reply):
+    """Arrays: ``x``, ``u``, ``v``, ``a`` [n, dim] (m, m, m/s, m/s^2), committed state."""
+
+    step: int = _f("the last committed step", ge=0)
 
 
 class EnergiesReply(Reply):
-    energies: dict[str, float]
+    """Committed energies."""
+
+    step: int = _f("the last committed step", ge=0)
+    energies: dict[str, float] = _f("kinetic, strain, total (J)")
+
+
+class HistoryReply(Reply):
+    """Arrays ``step``, ``t``, ``probes`` [rows, p], ``kinetic``, ``strain``: one row per commit from first_row on."""
+
+    step: int = _f("the last committed step", ge=0)
+
+
+class EmptyReply(Reply):
+    """Reply of bye, shutdown, peer_connect and peer_setup."""
 
 
 class PeerBindReply(Reply):
-    endpoint: str
+    """Where the peer must connect."""
+
+    endpoint: str = _f("the bound endpoint (the real port / path)")
+    public_key: str = _f("the solver's CURVE public key for the PAIR socket (Z85); '' without CURVE")
 
 
 class RunReply(Reply):
-    step: int = Field(description="last committed step")
-    t: float
-    seconds: float = Field(description="wall time of the run request in the solver (s)")
-    wait_seconds: float | None = Field(None, description="part of it spent waiting for the peer's frames (s)")
+    """Arrays: the history rows of the steps committed by this run (as the history reply)."""
+
+    step: int = _f("the last committed step", ge=0)
+    t: float = _f("its time (s)")
+    seconds: float = _f("wall time of the run request in the solver (s)", ge=0)
+    wait_seconds: float = _f("the part of it spent waiting for the peer's frames (s)", ge=0)
 
 
 class ErrorReply(_Msg):
     """Any failure. ``code`` is one of ERROR_CODES; ``step`` the last committed step."""
 
     ok: Literal[False] = False
-    id: int = -1
+    id: int = _f("the request's id, or -1 when it could not be read", ge=-1)
     arrays: ArrayShapes = Field(default_factory=dict)
-    code: str
-    message: str
-    step: int = -1
+    code: str = _f("one of the error codes")
+    message: str = _f("what was wrong and what would be valid", max_length=MAX_TEXT)
+    step: int = _f("the last committed step", ge=-1)
 
 
-ERROR_CODES = (
-    "bad_frame",  # frame 0 is not a msgpack map, or array frames do not match their shapes
-    "schema",  # the map does not validate against the op's request model
-    "unknown_op",
-    "version_mismatch",
-    "not_ready",  # a request before the handshake
-    "call_order",  # e.g. commit without a trial step
-    "out_of_order_step",  # step index not last committed + 1
-    "bad_layer",  # unknown layer or wrong number of values
-    "unsupported",  # optional capability not offered
-    "peer_timeout",  # the peer sent nothing within peer_timeout_s
-    "solver_error",  # the numerics raised
-)
+REPLIES: dict[str, type[Reply]] = {
+    "hello": HelloReply, "bye": EmptyReply, "advance": AdvanceReply, "commit": StepReply, "rollback": StepReply,
+    "checkpoint": StepReply, "restore": StepReply, "state_get": StateReply, "state_set": StepReply,
+    "fields": FieldsReply, "energies": EnergiesReply, "history": HistoryReply, "shutdown": EmptyReply,
+    "peer_bind": PeerBindReply, "peer_connect": EmptyReply, "peer_setup": EmptyReply, "run": RunReply,
+}
+
+ERROR_CODES: dict[str, str] = {
+    "bad_frame": "frame 0 is not a msgpack map, nesting too deep, or data frames that do not match 'arrays'",
+    "too_large": "the message is larger than limits.max_message_bytes",
+    "schema": "a missing, extra or ill-typed field, or a value out of its bound",
+    "unknown_op": "an op that is not in the protocol (also a map without 'op')",
+    "version_mismatch": "hello with a protocol version the solver does not speak (both versions named)",
+    "not_ready": "a request before hello, or with a session token the solver never gave",
+    "busy": "another client holds the session, or an observer asked for a state-changing op",
+    "call_order": "a legal op in the wrong state (e.g. commit without a trial); the message says what to do first",
+    "out_of_order_step": "step is not the one the solver expects (last committed + 1, or the committed step)",
+    "bad_layer": "an unknown layer, or a layer of the wrong role",
+    "bad_shape": "an array whose shape does not fit (layer values [n_layer, dim], weights, state)",
+    "non_finite": "an array or number that is NaN or infinite",
+    "unsupported": "an optional capability the solver does not offer",
+    "peer_timeout": "the peer sent nothing within peer_timeout_s (or took nothing)",
+    "peer_error": "the peer sent a frame that does not fit",
+    "solver_error": "the solver's numerics failed (its own fault; the committed state is unchanged)",
+}

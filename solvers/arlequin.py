@@ -33,12 +33,14 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from cases.schema import Case
-from solvers.factory import end_drive, fe_lattice, initial_displacement, pd_lattice
-from solvers.fe_bar import element_interpolation
-from solvers.linear_explicit import LinearExplicitSolver
-from solvers.pd_bar import Bonds, bond_stiffness, find_bonds, micromodulus
-from solvers.stability import UnstableTimeStepError, critical_time_step
+from pdfe.cases.schema import Case
+from pdfe.cases.loader import case_digest
+from pdfe.solvers.central_difference import CentralDifferenceSolver
+from pdfe.solvers.factory import check_role
+from pdfe.solvers.fe_bar import element_interpolation
+from pdfe.solvers.grids import end_drive, fe_lattice, initial_displacement, pd_lattice
+from pdfe.solvers.pd_bar import Bonds, bond_stiffness, find_bonds, micromodulus
+from pdfe.solvers.stability import UnstableTimeStepError, critical_time_step
 
 WEIGHTS = ("constant", "linear", "cubic")
 _GAUSS_X, _GAUSS_W = np.polynomial.legendre.leggauss(4)  # exact for degree <= 7
@@ -155,7 +157,7 @@ def overlap_zone(case: Case) -> tuple[int, float, float]:
 def kappa_per_node(case: Case) -> float:
     """Penalty stiffness (N/m) of one coupled PD point for ``case.arlequin.kappa`` in its scaling."""
     cfg = case.arlequin
-    scaling = getattr(cfg, "kappa_scaling", "nodal")
+    scaling = cfg.kappa_scaling
     if scaling == "nodal":
         return float(cfg.kappa)
     if scaling == "per_volume":
@@ -206,7 +208,7 @@ def assemble(case: Case, kappa_node: float | None = None) -> ArlequinModel:
     # PD: cell-mean mass weights, segment-mean bond weights
     c0, _ = alpha_moments(kind, x_pd - 0.5 * dx, x_pd + 0.5 * dx, x_lo, x_hi)
     w_pd = np.maximum(1.0 - c0 / dx, cfg.alpha_min)
-    if getattr(cfg, "mass_weight", "alpha") == "constant":  # masses blended with alpha = 1/2 in the overlap
+    if cfg.mass_weight == "constant":  # masses blended with alpha = 1/2 in the overlap
         mk = "constant"
         f0, f1 = alpha_moments(mk, a, b, x_lo, x_hi)
         m_fe = np.zeros(n_fe)
@@ -280,13 +282,14 @@ def largest_stable_kappa(model: ArlequinModel, free: np.ndarray, dt: float, rel_
     return lo
 
 
-def build_arlequin(case: Case) -> LinearExplicitSolver:
-    """The penalty-Arlequin FE|PD solver of ``case`` (kind ``arlequin``), with ``coupling_zone``
-    (x_lo, x_hi) in m and the assembled :class:`ArlequinModel` as ``.arlequin``.
+def build_arlequin(case: Case, role: str = "reference") -> CentralDifferenceSolver:
+    """The penalty-Arlequin FE|PD solver of ``case`` (kind ``arlequin``); its coupling zone
+    (reported by ``describe()``) is the overlap (x_lo, x_hi) in m.
 
     Refuses (UnstableTimeStepError) a kappa for which dt exceeds the critical time step, naming
     the largest stable kappa and the largest stable dt.
     """
+    check_role(role, ("reference",), "arlequin")
     model = assemble(case)
     free = free_mask(model, case)
     dt = case.time.dt
@@ -294,7 +297,7 @@ def build_arlequin(case: Case) -> LinearExplicitSolver:
     if dt > dt_c:
         k_max = largest_stable_kappa(model, free, dt)
         scale = model.kappa_node / case.arlequin.kappa
-        scaling = getattr(case.arlequin, "kappa_scaling", "nodal")
+        scaling = case.arlequin.kappa_scaling
         if k_max > 0:
             hint = f"the largest stable arlequin.kappa for dt = {dt:.6g} s is {k_max / scale:.4g} ({scaling} scaling; {k_max:.4g} N/m per coupled PD point)"
         else:
@@ -305,7 +308,7 @@ def build_arlequin(case: Case) -> LinearExplicitSolver:
             f"per coupled PD point); choose dt <= {dt_c:.6g} s, or lower kappa: {hint}"
         )
     tip = int(model.pd_dofs[-1])
-    solver = LinearExplicitSolver(
+    return CentralDifferenceSolver(
         kind="arlequin",
         name="arlequin",
         x=model.x,
@@ -318,7 +321,6 @@ def build_arlequin(case: Case) -> LinearExplicitSolver:
         probes=[tip],
         subdomains={"fe": ("fe", model.fe_dofs), "pd": ("pd", model.pd_dofs)},
         dt_critical=dt_c,
+        coupling_zone=(model.x_lo, model.x_hi),
+        config_digest=case_digest(case),
     )
-    solver.coupling_zone = (model.x_lo, model.x_hi)
-    solver.arlequin = model
-    return solver

@@ -15,6 +15,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.special import sici
 
+from pdfe.solvers.pd_bar import neighbour_offsets
+
 EULER_GAMMA = 0.5772156649015329
 
 
@@ -36,20 +38,9 @@ def pd_phase_velocity_continuous(k: np.ndarray, delta: float) -> np.ndarray:
     return 2.0 * np.sqrt(cin(kd)) / kd
 
 
-def pd_bond_weights(dx: float, delta: float, partial_volumes: bool = True) -> tuple[np.ndarray, np.ndarray]:
-    """Neighbour offsets m (in cells) and factors beta_m of the uniform PD grid (SPEC rule)."""
-    m = np.arange(1, int(np.floor((delta + 0.5 * dx) / dx * (1 + 1e-12))) + 1)
-    if partial_volumes:
-        beta = np.clip((delta + 0.5 * dx - m * dx) / dx, 0.0, 1.0)
-    else:
-        beta = (m * dx <= delta * (1 + 1e-12)).astype(float)
-    keep = beta > 0
-    return m[keep], beta[keep]
-
-
 def pd_omega_discrete(k: np.ndarray, dx: float, delta: float, E: float, rho: float, partial_volumes: bool = True) -> np.ndarray:
     """Spatial angular frequency (rad/s) of the discrete PD bar for wavenumbers k (1/m)."""
-    m, beta = pd_bond_weights(dx, delta, partial_volumes)
+    m, beta = neighbour_offsets(dx, delta, partial_volumes)
     k = np.asarray(k, dtype=float)[..., None]
     w2 = 4.0 * E / (rho * delta * delta) * np.sum(beta / m * (1.0 - np.cos(k * m * dx)), axis=-1)
     return np.sqrt(np.maximum(w2, 0.0))
@@ -128,3 +119,77 @@ def boundary_driven_wave(
     if n_pad % 2 == 0:
         weights[-1] = 1.0
     return (phase @ (weights * spec)).real / n_pad
+
+
+def reflection_estimate(case) -> dict[str, float]:
+    """Impedance-mismatch estimate of the reflected amplitude R (m) at the drive frequency of ``case``.
+
+    At the drive's omega (rad/s) the lumped FE chain (spacing fe_dx) and the discrete PD grid
+    (pd_dx, delta) carry waves of phase velocity v_FE and v_PD (m/s, from their discrete
+    dispersion relations above). Treating each as a local medium of impedance
+    rho A v, a wave crossing from PD into FE reflects with r = |v_FE - v_PD| / (v_FE + v_PD), so
+    R_est = A1 r (A1 the drive amplitude; the offset c1 is a k -> 0 wave that does not reflect).
+    """
+    from scipy.optimize import brentq
+
+    d = case.loading.drive
+    if d is None:
+        raise ValueError("reflection_estimate needs a case with loading.drive")
+    E, rho, w = case.material.E, case.material.rho, d.omega
+    h, dx, delta = case.fe_dx, case.pd_dx, case.delta
+
+    def k_of(fun, k_max: float) -> float:
+        return brentq(lambda k: float(fun(k)) - w, 1e-9 * k_max, k_max)
+
+    k_fe = k_of(lambda k: fe_omega_discrete(np.array(k), h, E, rho), np.pi / h)
+    k_pd = k_of(lambda k: pd_omega_discrete(np.array(k), dx, delta, E, rho, case.pd.partial_volumes), 0.5 * np.pi / dx)
+    v_fe, v_pd = w / k_fe, w / k_pd
+    r = abs(v_fe - v_pd) / (v_fe + v_pd)
+    return {"v_fe": v_fe, "v_pd": v_pd, "r": r, "R_estimate": abs(d.amplitude) * r}
+
+
+def ring_phase_velocities(
+    E: float, rho: float, A: float, dx: float, delta: float, n_nodes: int, dt: float, steps: int, waves: np.ndarray
+) -> dict[str, np.ndarray]:
+    """Phase velocities v / c0 of the PD bar: paper eq. 27, the discrete PD and FE relations against
+    k delta / 2 pi, and waves simulated on a periodic PD ring (paper Fig. 1). SI units.
+
+    The ring (``n_nodes`` nodes of spacing dx, m, horizon delta, m) starts from the superposition of
+    travelling waves u = sum_k cos(k x - w_k t) with k = 2 pi m / (n dx) for each m in ``waves`` and
+    w_k the discrete relation; on a periodic uniform grid the modes are exactly decoupled, so one run
+    of the project's explicit integrator measures every k: the phase of each mode, atan2(u . sin kx,
+    u . cos kx) = w t, is recorded every step, unwrapped and fitted by a line, whose slope is the
+    simulated omega (rad/s).
+    """
+    from pdfe.solvers.central_difference import CentralDifferenceSolver
+    from pdfe.solvers.pd_bar import pd_bar_matrices
+
+    c0 = np.sqrt(E / rho)
+    kd = np.linspace(1e-4, 2 * np.pi * 1.5, 600)  # k delta up to 3 pi (Nyquist k dx = pi: k delta / 2 pi = 1.51)
+    k = kd / delta
+    x = np.arange(n_nodes) * dx
+    m, K = pd_bar_matrices(x, dx, E, A, rho, delta, True, periodic_length=n_nodes * dx)
+    kw = 2 * np.pi * np.asarray(waves) / (n_nodes * dx)
+    w_time = central_difference_omega(pd_omega_discrete(kw, dx, delta, E, rho), dt)
+    C, S = np.cos(np.outer(x, kw)), np.sin(np.outer(x, kw))
+    u0 = C.sum(axis=1)
+    v0 = (w_time[None, :] * S).sum(axis=1)
+    s = CentralDifferenceSolver(kind="pd", name="ring", x=x, mass=m, stiffness=K, dt=dt, u0=u0, v0=v0)
+    ph = np.empty((steps + 1, kw.size))
+    ph[0] = np.arctan2(u0 @ S, u0 @ C)
+    for i in range(1, steps + 1):  # one mat-vec per step; no loop over nodes
+        s.step()
+        s.commit()
+        ph[i] = np.arctan2(s.u @ S, s.u @ C)
+    t = np.arange(steps + 1) * dt
+    w_meas = np.polyfit(t, np.unwrap(ph, axis=0), 1)[0]
+    return {
+        "kdelta_over_2pi": kd / (2 * np.pi),
+        "v_eq27": pd_phase_velocity_continuous(k, delta),
+        "v_pd_discrete": pd_omega_discrete(k, dx, delta, E, rho) / (k * c0),
+        "v_fe_discrete": fe_omega_discrete(k, dx, E, rho) / (k * c0),
+        "sim_kdelta_over_2pi": kw * delta / (2 * np.pi),
+        "sim_v": w_meas / (kw * c0),
+        "sim_v_discrete": w_time / (kw * c0),
+        "sim_v_eq27": pd_phase_velocity_continuous(kw, delta),
+    }

@@ -13,22 +13,21 @@ them), so a Schwarz iteration with this solver does real work (``explicit_interf
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from solvers.linear_explicit import LinearExplicitSolver
+from pdfe.solvers.lumped import LumpedLinearSolver
 
 
-class NewmarkSolver(LinearExplicitSolver):
-    """Same lifecycle as :class:`LinearExplicitSolver`, implicit trapezoidal time stepping."""
+class NewmarkSolver(LumpedLinearSolver):
+    """The lumped-mass lifecycle of :class:`~pdfe.solvers.lumped.LumpedLinearSolver`, stepped
+    implicitly (trapezoidal rule); unconditionally stable, so ``dt_critical`` is infinite."""
+
+    explicit = False  # a linear solve couples the output layers to this step's input data
 
     def __init__(self, **kw):
-        kw.setdefault("dt_critical", math.inf)
         super().__init__(**kw)
-        self._explicit_interface = False
         f = np.flatnonzero(self.free)
         k = self.stiffness.tocsr()
         b = 0.25 * self.dt**2
@@ -38,14 +37,10 @@ class NewmarkSolver(LinearExplicitSolver):
         self._lu = spla.splu(sp.csc_matrix(sp.diags(self.mass[f]) + b * self._k_ff))
         self._beta_dt2 = b
 
-    # the split phases of the explicit solver do not apply: hide them from the peer path
-    predict = interior = correct = trial_values = None  # type: ignore[assignment]
-
     def step(self) -> None:
         c, tr, dt, b = self._c, self._tr, self.dt, self._beta_dt2
         ustar = c.u + dt * c.v + b * c.a
-        if self.drive is not None:
-            self._presc_vals[0] = self.drive.u(self.t + dt)
+        self._drive_value(self.t + dt)
         f, p = self._f_idx, self._presc_idx
         tr.a.fill(0.0)
         rhs = -(self._k_ff @ ustar[f])

@@ -23,6 +23,30 @@ def micromodulus(E: float, A: float, delta: float) -> float:
     return 2.0 * E / (A * delta * delta)
 
 
+def partial_volume(distance: np.ndarray, delta: float, cell: np.ndarray | float, partial_volumes: bool = True) -> np.ndarray:
+    """Partial-volume factor beta (SPEC): the fraction of a neighbour's cell (length ``cell``, m) at
+    ``distance`` (m) that lies inside the horizon ``delta`` (m), clip((delta + cell/2 - |xi|) / cell, 0, 1).
+    Without partial volumes: 1 for |xi| <= delta, else 0."""
+    distance = np.asarray(distance, dtype=float)
+    if partial_volumes:
+        return np.clip((delta + 0.5 * cell - distance) / cell, 0.0, 1.0)
+    return (distance <= delta * (1 + 1e-12)).astype(float)
+
+
+def max_neighbour_offset(dx: float, delta: float) -> int:
+    """Largest neighbour offset m (in cells) on a uniform grid of spacing dx (m): bonded iff m dx <= delta + dx/2."""
+    return int(np.floor((delta + 0.5 * dx) / dx * (1 + 1e-12)))
+
+
+def neighbour_offsets(dx: float, delta: float, partial_volumes: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Offsets m = 1, 2, ... (in cells) of an interior node's bonded neighbours on one side and
+    their partial-volume factors beta_m (only beta > 0): (1, 2, 3) and (1, 1, 0.515) for delta = 3.015 dx."""
+    m = np.arange(1, max_neighbour_offset(dx, delta) + 1)
+    beta = partial_volume(m * dx, delta, dx, partial_volumes)
+    keep = beta > 0
+    return m[keep], beta[keep]
+
+
 @dataclass(frozen=True)
 class Bonds:
     """Each bond once (i < j in array order): ends, reference length |xi| (m), partial-volume factor."""
@@ -69,12 +93,8 @@ def find_bonds(
     i = np.concatenate(I) if I else np.zeros(0, dtype=np.int64)
     j = np.concatenate(J) if J else np.zeros(0, dtype=np.int64)
     d = np.concatenate(D) if D else np.zeros(0)
-    if partial_volumes:
-        b_ij = np.clip((delta + 0.5 * cell[j] - d) / cell[j], 0.0, 1.0)
-        b_ji = np.clip((delta + 0.5 * cell[i] - d) / cell[i], 0.0, 1.0)
-    else:
-        b_ij = (d <= delta * (1 + 1e-12)).astype(float)
-        b_ji = b_ij.copy()
+    b_ij = partial_volume(d, delta, cell[j], partial_volumes)
+    b_ji = partial_volume(d, delta, cell[i], partial_volumes)
     keep = (b_ij > 0) | (b_ji > 0)
     return Bonds(i[keep], j[keep], d[keep], b_ij[keep], b_ji[keep])
 
@@ -115,7 +135,5 @@ def long_wave_modulus(E: float, dx: float, delta: float, partial_volumes: bool =
     of u = eps x equated to E_eff eps^2 / 2).
     """
     A = 1.0
-    m = np.arange(1, int(np.ceil(delta / dx + 0.5)) + 2)
-    xi = m * dx
-    beta = np.clip((delta + 0.5 * dx - xi) / dx, 0, 1) if partial_volumes else (xi <= delta * (1 + 1e-12)).astype(float)
-    return 0.5 * micromodulus(E, A, delta) * 2.0 * float(np.sum(beta * A * dx * xi))
+    m, beta = neighbour_offsets(dx, delta, partial_volumes)
+    return 0.5 * micromodulus(E, A, delta) * 2.0 * float(np.sum(beta * A * dx * (m * dx)))

@@ -47,12 +47,14 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from cases.schema import Case
-from solvers.factory import end_drive, fe_lattice, initial_displacement, pd_lattice
-from solvers.fe_bar import element_interpolation, fe_bar_matrices
-from solvers.linear_explicit import LinearExplicitSolver
-from solvers.stability import top_eigenvalues
-from solvers.pd_bar import bond_stiffness, find_bonds, micromodulus
+from pdfe.cases.schema import Case
+from pdfe.cases.loader import case_digest
+from pdfe.solvers.central_difference import CentralDifferenceSolver
+from pdfe.solvers.factory import check_role
+from pdfe.solvers.fe_bar import element_interpolation, fe_bar_matrices
+from pdfe.solvers.grids import end_drive, fe_lattice, initial_displacement, pd_lattice
+from pdfe.solvers.pd_bar import bond_stiffness, find_bonds, max_neighbour_offset, micromodulus, partial_volume
+from pdfe.solvers.stability import top_eigenvalues
 
 VARIANTS = ("nonsymmetric", "symmetric")
 FE_VOLUMES = ("tributary", "interpolated")
@@ -147,11 +149,11 @@ def pd_fe_block(lay: SpliceLayout, E: float, A: float, fe_volume: str = "tributa
         return C, sp.csr_matrix((n_pd, n_pd)), diag
     if fe_volume == "interpolated":
         dx, delta = lay.dx_pd, lay.delta
-        m = np.arange(1, int(np.ceil(delta / dx + 0.5)) + 1)
+        m = np.arange(1, max_neighbour_offset(dx, delta) + 1)
         xv = lay.x_pd[0] - m * dx  # virtual PD lattice points in the FE part
         near_pd = np.flatnonzero(lay.x_pd - delta < lay.x_b)
         dist = lay.x_pd[near_pd][:, None] - xv[None, :]
-        beta = np.clip((delta + 0.5 * dx - dist) / dx, 0.0, 1.0)
+        beta = partial_volume(dist, delta, dx)
         kv = c * V * V * beta / dist  # (near_pd x virtual), N/m: bond to virtual point v
         rows = np.repeat(near_pd, xv.size)
         cols = np.tile(np.arange(xv.size), near_pd.size)
@@ -216,12 +218,13 @@ def splice_critical_time_step(mass: np.ndarray, stiffness: sp.spmatrix, free: np
     return 2.0 / math.sqrt(lam.real)
 
 
-def build_splice(case: Case, dt: float | None = None) -> LinearExplicitSolver:
+def build_splice(case: Case, role: str = "reference") -> CentralDifferenceSolver:
     """Monolithic splice solver for ``case``: FE node x = 0 fixed, drive and probe on the PD node x = L.
 
-    The returned solver carries ``coupling_zone = (x_b - delta, x_b + delta)`` (m): the FE nodes
-    whose tributary a PD horizon reaches and the PD nodes that bond to FE nodes.
+    Its coupling zone (reported by ``describe()``) is (x_b - delta, x_b + delta) (m): the FE
+    nodes whose tributary a PD horizon reaches and the PD nodes that bond to FE nodes.
     """
+    check_role(role, ("reference",), "splice")
     mass, K, lay = splice_matrices(case)
     x = lay.x
     n_fe = lay.n_fe
@@ -230,49 +233,19 @@ def build_splice(case: Case, dt: float | None = None) -> LinearExplicitSolver:
     free[0] = False
     if case.loading.drive is not None:
         free[tip] = False
-    solver = LinearExplicitSolver(
+    return CentralDifferenceSolver(
         kind="splice",
         name=f"splice-{case.splice.variant}",
         x=x,
         mass=mass,
         stiffness=K,
-        dt=dt or case.time.dt,
+        dt=case.time.dt,
         fixed=[0],
         drive=end_drive(case, tip),
         u0=initial_displacement(case, x),
         probes=[tip],
         subdomains={"fe": ("fe", np.arange(n_fe)), "pd": ("pd", np.arange(n_fe, x.size))},
         dt_critical=splice_critical_time_step(mass, K, free),
+        coupling_zone=(lay.x_b - lay.delta, lay.x_b + lay.delta),
+        config_digest=case_digest(case),
     )
-    solver.coupling_zone = (lay.x_b - lay.delta, lay.x_b + lay.delta)
-    solver.layout = lay
-    return solver
-
-
-def reflection_estimate(case: Case) -> dict[str, float]:
-    """Impedance-mismatch estimate of the reflected amplitude R (m) at the drive frequency of ``case``.
-
-    At the drive's omega (rad/s) the lumped FE chain (spacing fe_dx) and the discrete PD grid
-    (pd_dx, delta) carry waves of phase velocity v_FE and v_PD (m/s, from their discrete
-    dispersion relations, solvers.dispersion). Treating each as a local medium of impedance
-    rho A v, a wave crossing from PD into FE reflects with r = |v_FE - v_PD| / (v_FE + v_PD), so
-    R_est = A1 r (A1 the drive amplitude; the offset c1 is a k -> 0 wave that does not reflect).
-    """
-    from scipy.optimize import brentq
-
-    from solvers.dispersion import fe_omega_discrete, pd_omega_discrete
-
-    d = case.loading.drive
-    if d is None:
-        raise ValueError("reflection_estimate needs a case with loading.drive")
-    E, rho, w = case.material.E, case.material.rho, d.omega
-    h, dx, delta = case.fe_dx, case.pd_dx, case.delta
-
-    def k_of(fun, k_max: float) -> float:
-        return brentq(lambda k: float(fun(k)) - w, 1e-9 * k_max, k_max)
-
-    k_fe = k_of(lambda k: fe_omega_discrete(np.array(k), h, E, rho), np.pi / h)
-    k_pd = k_of(lambda k: pd_omega_discrete(np.array(k), dx, delta, E, rho, case.pd.partial_volumes), 0.5 * np.pi / dx)
-    v_fe, v_pd = w / k_fe, w / k_pd
-    r = abs(v_fe - v_pd) / (v_fe + v_pd)
-    return {"v_fe": v_fe, "v_pd": v_pd, "r": r, "R_estimate": abs(d.amplitude) * r}

@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 import scipy.sparse.linalg as spla
 
-from cases import load_case
-from coupling_manager.runner import run_case
-from solvers.arlequin import alpha, alpha_moments, assemble, build_arlequin, critical_dt, free_mask, largest_stable_kappa
-from solvers.linear_explicit import LinearExplicitSolver
-from solvers.stability import UnstableTimeStepError
+from pdfe.cases import load_case
+from pdfe.coupling_manager.runner import run_case
+from pdfe.solvers.arlequin import alpha, alpha_moments, assemble, build_arlequin, critical_dt, free_mask, largest_stable_kappa
+from pdfe.solvers.linear_explicit import LinearExplicitSolver
+from pdfe.solvers.stability import UnstableTimeStepError
 
 GRIDS = {  # (fe.dx, pd.dx) on the 1 m bar of case 1: equal, integer ratio 5, non-integer ratio 3.3
     "equal": ["fe.dx=2e-4"],
@@ -167,7 +167,7 @@ def test_case2_reflected_amplitude_through_runner(tmp_path):
 
 
 def _R(*ov):
-    from coupling_manager.runner import compute_metrics, run_monolithic
+    from pdfe.coupling_manager.runner import compute_metrics, run_monolithic
 
     case = load_case("wave_propagation", ["time.t_end=1.2e-3", *ov])
     s = build_arlequin(case)

@@ -7,8 +7,8 @@ import sys
 import numpy as np
 import pytest
 
-from coupling_manager.cli import EXIT_BAD_INPUT, main
-from coupling_manager.results import RESULT_FILES, read_result
+from pdfe.cli import EXIT_BAD_INPUT, main
+from pdfe.coupling_manager.results import RESULT_FILES, read_result
 
 SHORT = ["--set", "time.t_end=2e-4", "--set", "time.snapshot_times=[1e-4, 2e-4]", "--quiet"]
 
@@ -61,12 +61,12 @@ def test_unknown_case_and_method_are_refused(tmp_path, capsys):
 
 
 def test_console_script_is_installed():
-    out = subprocess.run([sys.executable, "-m", "coupling_manager.cli", "run", "--help"], capture_output=True, text=True)
+    out = subprocess.run([sys.executable, "-m", "cli", "run", "--help"], capture_output=True, text=True)
     assert out.returncode == 0 and "--method" in out.stdout
 
 
 def test_case_toml_of_an_older_version_still_loads(tmp_path):
-    from cases import case_to_toml, load_case
+    from pdfe.cases import case_to_toml, load_case
 
     text = case_to_toml(load_case("free_vibration")).replace("[schwarz]\n", "[schwarz]\nfe_dt_factor = 1\n")
     p = tmp_path / "case.toml"

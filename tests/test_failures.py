@@ -8,9 +8,9 @@ import time
 import numpy as np
 import pytest
 
-from cases import load_case
-from coupling_manager.results import read_metrics, read_result
-from coupling_manager.runner import RunFailed, RunOptions, run_case
+from pdfe.cases import load_case
+from pdfe.coupling_manager.results import read_metrics, read_result
+from pdfe.coupling_manager.runner import RunFailed, RunOptions, run_case
 
 
 def _solver_pid(kind: str, timeout: float = 30.0) -> int:

@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from solvers import dispersion as D
-from solvers.linear_explicit import LinearExplicitSolver
-from solvers.pd_bar import find_bonds, long_wave_modulus, pd_bar_matrices
+from pdfe.solvers import dispersion as D
+from pdfe.solvers.linear_explicit import LinearExplicitSolver
+from pdfe.solvers.pd_bar import find_bonds, long_wave_modulus, pd_bar_matrices
 
 E, RHO, A = 1e9, 7800.0, 1e-6
 

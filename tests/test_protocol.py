@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 import zmq
 
-from cases.loader import case_to_toml, load_case
-from coupling_manager.launch import launch_solver
-from protocols import messages as m
-from protocols.wire import decode_header, encode
+from pdfe.cases.loader import case_to_toml, load_case
+from pdfe.coupling_manager.launch import launch_solver
+from pdfe.protocols import messages as m
+from pdfe.protocols.wire import decode_header, encode
 
 
 @pytest.fixture(scope="module")
@@ -96,7 +96,7 @@ def test_serve_over_ipc_and_exit_cleanly_on_sigterm(tmp_path):
     case_path.write_text(case_to_toml(load_case("free_vibration")))
     ep = f"ipc://{tmp_path}/fe.sock"
     p = subprocess.Popen(
-        [sys.executable, "-m", "coupling_manager.cli", "serve", "fe", "--case", str(case_path), "--bind", ep],
+        [sys.executable, "-m", "cli", "serve", "fe", "--case", str(case_path), "--bind", ep],
         stdout=subprocess.PIPE, text=True,
     )
     try:
@@ -118,9 +118,9 @@ def test_serve_over_ipc_and_exit_cleanly_on_sigterm(tmp_path):
 def test_layout_mismatch_is_refused_naming_what_differs():
     import logging
 
-    from coupling_manager.endpoints import InprocEndpoint
-    from coupling_manager.schwarz import CouplingError, SchwarzCoupling
-    from solvers.factory import build_fe, build_pd
+    from pdfe.coupling_manager.endpoints import InprocEndpoint
+    from pdfe.coupling_manager.schwarz import CouplingError, SchwarzCoupling
+    from pdfe.solvers.factory import build_fe, build_pd
 
     case = load_case("free_vibration")
     fe, pd = build_fe(case, "schwarz", dt=1e-7), build_pd(case, "schwarz")
@@ -153,7 +153,7 @@ def test_a_third_party_package_adds_a_solver_kind_through_entry_points(tmp_path)
     (dist / "entry_points.txt").write_text("[pdfe.solvers]\nmykind = myplugin:build\n")
     env = dict(os.environ, PYTHONPATH=f"{tmp_path}{os.pathsep}{os.environ.get('PYTHONPATH', '')}")
     p = subprocess.Popen(
-        [sys.executable, "-m", "coupling_manager.cli", "serve", "mykind", "--case", "free_vibration"],
+        [sys.executable, "-m", "cli", "serve", "mykind", "--case", "free_vibration"],
         stdout=subprocess.PIPE, text=True, env=env,
     )
     try:
@@ -169,6 +169,6 @@ def test_a_third_party_package_adds_a_solver_kind_through_entry_points(tmp_path)
     finally:
         p.terminate()
         p.wait(5)
-    out = subprocess.run([sys.executable, "-m", "coupling_manager.cli", "serve", "nokind", "--case", "free_vibration"],
+    out = subprocess.run([sys.executable, "-m", "cli", "serve", "nokind", "--case", "free_vibration"],
                          capture_output=True, text=True)
     assert out.returncode == 2 and "nokind" in out.stderr and "fe" in out.stderr

@@ -5,11 +5,11 @@ import math
 import numpy as np
 import pytest
 
-from cases import load_case
-from coupling_manager.metrics import energy_drift, triangle_wave_tip
-from coupling_manager.runner import reference_result, travelling_wave
-from solvers import dispersion as D
-from solvers.factory import build_fe, build_pd, end_drive
+from pdfe.cases import load_case
+from pdfe.coupling_manager.metrics import energy_drift, triangle_wave_tip
+from pdfe.coupling_manager.runner import reference_result, travelling_wave
+from pdfe.solvers import dispersion as D
+from pdfe.solvers.factory import build_fe, build_pd, end_drive
 
 AMPLITUDE = 1e-4  # |A1| + |c1| of case 2
 

@@ -6,13 +6,13 @@ import os
 import numpy as np
 import pytest
 
-from cases import load_case
-from coupling_manager.analysis import effective_operator, growth_rate
-from coupling_manager.endpoints import InprocEndpoint
-from coupling_manager.runner import RunOptions, run_case
-from coupling_manager.schwarz import SchwarzCoupling
-from coupling_manager.results import read_result, read_metrics
-from solvers.factory import build_fe, build_pd
+from pdfe.cases import load_case
+from pdfe.coupling_manager.analysis import effective_operator, growth_rate
+from pdfe.coupling_manager.endpoints import InprocEndpoint
+from pdfe.coupling_manager.runner import RunOptions, run_case
+from pdfe.coupling_manager.schwarz import SchwarzCoupling
+from pdfe.coupling_manager.results import read_result, read_metrics
+from pdfe.solvers.factory import build_fe, build_pd
 
 # 3 ms: the first wave from the free end crosses x_I = 0.5 m at 1.4 ms and comes back
 SHORT = ["time.t_end=3e-3", "time.snapshot_times=[1.5e-3, 3e-3]", "metrics.tip_windows=[]"]

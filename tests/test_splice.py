@@ -15,11 +15,11 @@ import pytest
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from cases.loader import load_case
-from coupling_manager.runner import RunOptions, run_case
-from solvers.pd_bar import long_wave_modulus
-from solvers.splice import build_splice, reflection_estimate, splice_matrices, top_eigenvalues
-from solvers.stability import UnstableTimeStepError
+from pdfe.cases.loader import load_case
+from pdfe.coupling_manager.runner import RunOptions, run_case
+from pdfe.solvers.pd_bar import long_wave_modulus
+from pdfe.solvers.splice import build_splice, reflection_estimate, splice_matrices, top_eigenvalues
+from pdfe.solvers.stability import UnstableTimeStepError
 
 # (FE dx, PD dx) on a 0.1 m bar, x_I = 0.0475 m: equal, integer ratio 5, the case-2 ratio 3.3
 # (non-integer: x_F = 0.04667 m is off the PD lattice, coupled element 1.33e-3 m)
@@ -106,7 +106,7 @@ def test_reactions_fe_rows_see_only_elements():
 
 def test_equal_spacing_pd_rows_are_the_pd_reference_rows():
     """Equal spacing, x_I on both lattices: FE tributaries are PD cells, so each PD row equals the PD reference's row."""
-    from solvers.factory import build_pd
+    from pdfe.solvers.factory import build_pd
 
     case = small_case("2e-3", "2e-3")
     m, K, lay = splice_matrices(case)
@@ -170,7 +170,7 @@ def test_critical_dt_case2_default():
 
     Case 2: 4.6645e-6 s (PD reference 5.50e-6 s, FE 9.22e-6 s); case 1: 1.0114e-6 s (PD 1.100e-6 s, FE 2.79e-6 s).
     """
-    from solvers.factory import build_fe, build_pd
+    from pdfe.solvers.factory import build_fe, build_pd
 
     for name, expected in (("wave_propagation", 4.6645e-6), ("free_vibration", 1.0114e-6)):
         case = load_case(name)

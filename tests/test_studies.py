@@ -23,10 +23,10 @@ import textwrap
 import numpy as np
 import pytest
 
-from cases.loader import CaseError
-from coupling_manager import study as S
-from coupling_manager.cli import main
-from coupling_manager.results import read_result
+from pdfe.cases.loader import CaseError
+from pdfe.coupling_manager import study as S
+from pdfe.cli import main
+from pdfe.coupling_manager.results import read_result
 
 
 def _by_label(summary: dict) -> dict[str, dict]:
@@ -229,8 +229,8 @@ def test_reduced_studies_reproduce_the_qualitative_conclusions(reduced_root):
 
 
 def test_figures_and_report(reduced_root, tmp_path):
-    from coupling_manager.plotting import plot_study
-    from coupling_manager.report import write_report
+    from pdfe.reproduction.plotting import plot_study
+    from pdfe.reproduction.report import write_report
 
     for name in ("schwarz_configs_vibration", "arlequin_kappa_wave", "dispersion"):
         files = plot_study(reduced_root / name)

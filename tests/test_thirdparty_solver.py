@@ -53,8 +53,8 @@ def _stop(proc):
 
 
 def _server_args(case):
-    from solvers.factory import fe_lattice
-    from solvers.subdomains import schwarz_layout
+    from pdfe.solvers.factory import fe_lattice
+    from pdfe.solvers.partition import schwarz_layout
 
     lay = schwarz_layout(case)
     x = np.asarray(fe_lattice(case))[: lay.fe_n_nodes]
@@ -83,7 +83,7 @@ def _server_args(case):
 @pytest.fixture
 def case(tmp_path, monkeypatch):
     monkeypatch.setenv("PDFE_CACHE", str(tmp_path / "cache"))
-    from cases.loader import load_case
+    from pdfe.cases.loader import load_case
 
     return load_case("free_vibration", OVERRIDES)
 
@@ -103,7 +103,7 @@ def fe_server(fe_proc):
 
 
 def test_thirdparty_fe_matches_builtin(case, fe_server, tmp_path):
-    from coupling_manager.runner import RunOptions, run_case
+    from pdfe.coupling_manager.runner import RunOptions, run_case
 
     run_case(case, "schwarz", tmp_path / "third", RunOptions(quiet=True, fe_endpoint=fe_server))
     run_case(case, "schwarz", tmp_path / "builtin", RunOptions(quiet=True, transport="inproc"))

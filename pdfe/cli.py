@@ -1,5 +1,7 @@
-"""``pdfe`` command line: run cases, serve solvers, and (later) studies and plots.
+"""``pdfe`` command line: a thin layer over the Python API (:mod:`pdfe`).
 
+Subcommands: ``run`` (a case with one method), ``serve`` (one solver process), ``keys`` (CURVE
+key pairs for solvers started by hand), ``study`` / ``plot`` / ``report`` (the paper's studies).
 Exit codes: 0 success, 2 bad input (nothing written), 3 run failed (partial results written).
 """
 
@@ -9,24 +11,25 @@ import argparse
 import sys
 from pathlib import Path
 
-from cases.loader import DEFAULT_CASE, CaseError, load_case
-
 EXIT_BAD_INPUT = 2
 EXIT_RUN_FAILED = 3
 
 
 def _add_run(sub: argparse._SubParsersAction) -> None:
-    from coupling_manager.runner import METHODS
+    from pdfe.cases.loader import DEFAULT_CASE
+    from pdfe.protocols.registry import methods
 
     p = sub.add_parser("run", help="run a case with one method and write a result directory")
     p.add_argument("case", nargs="?", default=None, help=f"built-in case name, a .toml file or a result directory (default: {DEFAULT_CASE})")
-    p.add_argument("--method", choices=METHODS, default=None, help="fe | pd | schwarz | arlequin | splice (default: the best available)")
+    p.add_argument("--method", choices=methods(), default=None, help="a registered solver kind alone, or schwarz (default)")
     p.add_argument("--out", type=Path, default=None, help="result directory (default: results/<case>-<method>)")
+    p.add_argument("--overwrite", action="store_true", help="replace the result of an earlier run in --out")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override a case value (repeatable)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--transport", choices=("zmq", "inproc"), default="zmq", help="Schwarz: solver processes over ZeroMQ or in-process objects")
     p.add_argument("--fe", dest="fe_endpoint", default=None, help="Schwarz: connect to an FE solver already serving at this endpoint")
     p.add_argument("--pd", dest="pd_endpoint", default=None, help="Schwarz: connect to a PD solver already serving at this endpoint")
+    p.add_argument("--keys", default=None, metavar="DIR", help="Schwarz: CURVE keys of 'pdfe keys DIR' for --fe/--pd solvers")
     p.add_argument(
         "--schwarz-mode", choices=("auto", "peer", "relay"), default="auto",
         help="Schwarz: 'peer' = explicit solvers exchange directly, 'relay' = the manager carries every iteration "
@@ -36,41 +39,66 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from coupling_manager.runner import RunFailed, RunOptions, default_method, run_case
+    from pdfe.cases.loader import load_case
+    from pdfe.coupling_manager.api import DEFAULT_METHOD, RunFailed, run
 
     case = load_case(args.case, args.overrides)
-    method = args.method or default_method()
+    method = args.method or DEFAULT_METHOD
     out = args.out or Path("results") / f"{case.name}-{method}"
-    extra = {} if args.schwarz_mode == "auto" else {"schwarz_mode": args.schwarz_mode}
-    opts = RunOptions(quiet=args.quiet, transport=args.transport, fe_endpoint=args.fe_endpoint, pd_endpoint=args.pd_endpoint, extra=extra)
     try:
-        metrics = run_case(case, method, out, opts)
+        result = run(case, method, fe=args.fe_endpoint, pd=args.pd_endpoint, transport=args.transport, mode=args.schwarz_mode,
+                     keys=args.keys, out=out, overwrite=args.overwrite, quiet=args.quiet)
     except RunFailed as err:
         print(f"pdfe run: run failed: {err}", file=sys.stderr)
         return EXIT_RUN_FAILED
-    shown = {k: v for k, v in metrics.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
+    shown = {k: v for k, v in result.metrics.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
     print(f"{case.name} / {method}: results in {out}")
     for k in sorted(shown):
         print(f"  {k:40s} {shown[k]:.6g}")
     return 0
 
 
+def _add_serve(sub: argparse._SubParsersAction) -> None:
+    from pdfe.protocols.serve import add_arguments, serve
+
+    p = sub.add_parser("serve", help="serve one solver (fe, pd or a plug-in kind) over ZeroMQ")
+    add_arguments(p)
+    p.set_defaults(func=serve)
+
+
+def _add_keys(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("keys", help="make CURVE key pairs for solvers started by hand (pdfe serve --keys DIR, pdfe run --keys DIR)")
+    p.add_argument("dir", type=Path, help="new directory (0700) for server.key(_secret) and client.key(_secret)")
+    p.set_defaults(func=_cmd_keys)
+
+
+def _cmd_keys(args: argparse.Namespace) -> int:
+    from pdfe.protocols.security import write_key_dir
+
+    pub, _ = write_key_dir(args.dir)
+    print(f"keys in {args.dir}: give the solver --keys {args.dir} and the manager --keys {args.dir}; "
+          f"copy only what each side needs to another host (server.key_secret + client.key to the solver, "
+          f"client.key_secret + server.key to the manager)")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
-    """The argparse parser of ``pdfe`` with every available subcommand."""
+    """The argparse parser of ``pdfe`` with every subcommand."""
+    from pdfe.reproduction.cli import add_parser as add_reproduction
+
     parser = argparse.ArgumentParser(prog="pdfe", description="Peridynamics / finite element coupling framework")
     sub = parser.add_subparsers(dest="command", required=True)
     _add_run(sub)
-    for mod in ("coupling_manager.cli_serve", "coupling_manager.cli_study"):
-        try:
-            m = __import__(mod, fromlist=["add_parser"])
-        except ImportError:
-            continue
-        m.add_parser(sub)
+    _add_serve(sub)
+    _add_keys(sub)
+    add_reproduction(sub)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``pdfe`` console script."""
+    from pdfe.cases.errors import CaseError
+
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

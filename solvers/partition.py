@@ -26,7 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cases.schema import Case, GammaSpec
+from pdfe.cases.schema import Case, GammaSpec
+from pdfe.solvers.grids import fe_lattice, pd_lattice
 
 
 def layer_nodes(gamma: GammaSpec, dx: float, delta: float) -> int:
@@ -60,8 +61,6 @@ class SchwarzLayout:
 
 def schwarz_layout(case: Case) -> SchwarzLayout:
     """Subdomain node sets for ``case.coupling.x_interface``, ``case.schwarz`` gammas and overlap."""
-    from solvers.factory import fe_lattice, pd_lattice
-
     xf, xp = fe_lattice(case), pd_lattice(case)
     x_i, o = case.coupling.x_interface, case.schwarz.overlap
     tol = 1e-9 * case.geometry.L

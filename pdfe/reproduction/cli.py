@@ -1,6 +1,6 @@
 """``pdfe study``, ``pdfe plot`` and ``pdfe report``: parameter studies, figures, the paper-reproduction report.
 
-Bad study input (unknown study, unknown axis key, bad value) raises :class:`cases.loader.CaseError`,
+Bad study input (unknown study, unknown axis key, bad value) raises :class:`pdfe.cases.errors.CaseError`,
 which ``pdfe`` turns into exit code 2 with the message naming the field and value.
 """
 
@@ -38,7 +38,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_study(args: argparse.Namespace) -> int:
-    from coupling_manager import study as S
+    from pdfe.reproduction import study as S
 
     names = S.list_studies() if args.studies == ["all"] else args.studies
     studies = [S.load_study(n) for n in names]
@@ -47,7 +47,7 @@ def _cmd_study(args: argparse.Namespace) -> int:
     plans = S.run_studies(studies, reduced=args.reduced, root=root, jobs=args.jobs or os.cpu_count(), progress=not args.quiet)
     wall = time.perf_counter() - t0
     if not args.no_plot:
-        from coupling_manager.plotting import plot_study
+        from pdfe.reproduction.plotting import plot_study
 
         for plan in plans:
             plot_study(plan.out)
@@ -63,7 +63,7 @@ def _cmd_study(args: argparse.Namespace) -> int:
 
 
 def _cmd_plot(args: argparse.Namespace) -> int:
-    from coupling_manager.plotting import plot_results, plot_study
+    from pdfe.reproduction.plotting import plot_results, plot_study
 
     dirs = list(args.results)
     if len(dirs) == 1 and (dirs[0] / "study.json").is_file():
@@ -79,7 +79,7 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from coupling_manager.report import write_report
+    from pdfe.reproduction.report import write_report
 
     path = write_report(args.root, args.out, args.figures)
     print(f"report written to {path}")

@@ -21,9 +21,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from cases.loader import load_case  # noqa: E402
-from coupling_manager import metrics as M  # noqa: E402
-from coupling_manager.results import read_metrics, read_result  # noqa: E402
+from pdfe.coupling_manager.references import reference_result, triangle_wave_tip  # noqa: E402
+from pdfe.coupling_manager.results import Result, read_result  # noqa: E402
 
 TIP_WINDOWS = (5.0e-3, 5.6e-3, 11.0e-3, 22.3e-3)  # s, the paper's zoom windows (Figs. 7, 9, 12, 14)
 TIP_HALF_WIDTH = 0.3e-3  # s
@@ -48,25 +47,36 @@ def _decimate(t: np.ndarray, *ys: np.ndarray) -> tuple[np.ndarray, ...]:
     return (t[::step], *(y[::step] for y in ys))
 
 
-def _load(d: Path) -> tuple[dict, dict, object]:
-    d = Path(d)
-    return read_result(d), read_metrics(d), load_case(d / "case.toml")
+Runs = list[Result | Path | str]
+
+
+def _load(d: Result | Path | str) -> tuple[dict, dict, object]:
+    """(arrays, metrics, case) of a Result or a result directory."""
+    r = d if isinstance(d, Result) else read_result(Path(d))
+    return r.arrays, r.metrics, r.case
+
+
+def _label(d, m: dict) -> str:
+    return f"{m.get('method', '?')} {Path(d).name}" if not isinstance(d, Result) else f"{m.get('method', '?')} {d.case.name}"
+
+
+def _snapshot_at(res: dict, model: str, time: float) -> tuple[np.ndarray, np.ndarray]:
+    k = int(np.argmin(np.abs(np.asarray(res["snapshot_t"]) - time)))
+    return np.asarray(res[f"x_{model}"]), np.asarray(res[f"snap_{model}"])[k]
 
 
 def _pd_reference(case) -> dict | None:
     """The cached PD reference of ``case`` (computed if missing)."""
-    from coupling_manager.runner import reference_result
-
     try:
         return reference_result(case, "pd")
     except Exception:  # noqa: BLE001 - a plot without the reference is still useful
         return None
 
 
-def plot_tip(dirs: list[Path], out: Path, name: str = "tip", labels: list[str] | None = None, reference: bool = True, title: str = "") -> list[Path]:
+def plot_tip(dirs: Runs, out: Path, name: str = "tip", labels: list[str] | None = None, reference: bool = True, title: str = "") -> list[Path]:
     """u(L, t) (m) over t (ms) of case-1 runs, the exact triangle wave, the PD reference, and zooms."""
     runs = [_load(d) for d in dirs]
-    labels = labels or [f"{m.get('method', '?')} {Path(d).name}" for d, (_, m, _) in zip(dirs, runs)]
+    labels = labels or [_label(d, m) for d, (_, m, _) in zip(dirs, runs)]
     case0 = runs[0][2]
     t_end = max(float(r["t"][-1]) for r, _, _ in runs if r["t"].size) if runs else 0.0
     windows = [w for w in TIP_WINDOWS if w - TIP_HALF_WIDTH < t_end]
@@ -76,7 +86,7 @@ def plot_tip(dirs: list[Path], out: Path, name: str = "tip", labels: list[str] |
     ax = fig.add_subplot(gs[0, :])
     zooms = [fig.add_subplot(gs[1, i]) for i in range(len(windows))]
     t_ex = np.linspace(0, t_end, 20001)
-    ax.plot(t_ex * 1e3, M.triangle_wave_tip(case0, t_ex), "k:", lw=1, label="exact (d'Alembert)")
+    ax.plot(t_ex * 1e3, triangle_wave_tip(case0, t_ex), "k:", lw=1, label="exact (d'Alembert)")
     series = []
     if ref is not None:
         series.append((ref["t"], ref["tip_u"], f"PD reference (pd.dx = {case0.pd_dx:.3g} m)", dict(color="k", lw=2.2, alpha=0.35)))
@@ -93,7 +103,7 @@ def plot_tip(dirs: list[Path], out: Path, name: str = "tip", labels: list[str] |
     ax.legend(fontsize=7, ncol=2, loc="upper right")
     for axz, w in zip(zooms, windows):
         t_ex = np.linspace(w - TIP_HALF_WIDTH, w + TIP_HALF_WIDTH, 2001)
-        axz.plot(t_ex * 1e3, M.triangle_wave_tip(case0, t_ex), "k:", lw=1)
+        axz.plot(t_ex * 1e3, triangle_wave_tip(case0, t_ex), "k:", lw=1)
         lo, hi = np.inf, -np.inf
         for t, u, lab, kw in series:
             sel = np.abs(t - w) <= TIP_HALF_WIDTH
@@ -115,7 +125,42 @@ def _zone(m: dict, case) -> tuple[float, float]:
     return (float(z[0]), float(z[1])) if z else (case.coupling.x_interface, case.coupling.x_interface)
 
 
-def plot_wave(dirs: list[Path], out: Path, name: str = "wave", labels: list[str] | None = None, reference: bool = True, title: str = "") -> list[Path]:
+def _wave_run(r: dict, m: dict, case, lab: str, col, axes, refs: dict, reference: bool, front: float) -> None:
+    """One run's snapshots on the first three axes and its reflected wave on the fourth."""
+    a1, a2, a3, a4 = axes
+    t1, t2 = WAVE_TIMES
+    snaps = np.asarray(r.get("snapshot_t", []))
+    for model in ("fe", "pd"):
+        if f"x_{model}" not in r or snaps.size == 0:
+            continue
+        x = r[f"x_{model}"]
+        kw = dict(lw=1, color=col, ls="-" if model == "pd" else "--", label=f"{lab} ({model})")
+        for axx, tt in ((a1, t1), (a2, t2), (a3, t2)):
+            k = int(np.argmin(np.abs(snaps - tt)))
+            if abs(snaps[k] - tt) > 2 * case.time.dt:
+                continue
+            axx.plot(x, r[f"snap_{model}"][k], **kw)
+            kw.pop("label", None)
+    # reflected wave: difference to the PD reference on the run's own grid
+    if reference and snaps.size and np.min(np.abs(snaps - t2)) <= 2 * case.time.dt:
+        key = (case.pd_dx, case.geometry.L, case.time.dt)
+        if key not in refs:
+            refs[key] = _pd_reference(case)
+        ref = refs[key]
+        if ref is not None:
+            xr, ur = _snapshot_at(ref, "pd", t2)
+            z = _zone(m, case)
+            if "x_pd" in r and m.get("method") != "pd":
+                x, u = _snapshot_at(r, "pd", t2)
+                sel = x > z[1]
+                a4.plot(x[sel], u[sel] - np.interp(x[sel], xr, ur), lw=1, color=col, label=f"{lab}: R = {m.get('reflected_amplitude_R', float('nan')):.3g} m")
+            elif "x_fe" in r and "x_pd" not in r:
+                x, u = _snapshot_at(r, "fe", t2)
+                sel = x >= front - 0.05
+                a4.plot(x[sel], u[sel] - np.interp(x[sel], xr, ur), lw=1, color=col, label=f"{lab} (FE) - PD reference")
+
+
+def plot_wave(dirs: Runs, out: Path, name: str = "wave", labels: list[str] | None = None, reference: bool = True, title: str = "") -> list[Path]:
     """Case-2 snapshots u(x) (m) at 6.8e-5 s and 1.2e-3 s, a zoom on the main wave front and the reflected wave.
 
     The reflected wave is shown as u - u_PD,ref (m) on the PD nodes right of the coupling zone (the
@@ -123,7 +168,7 @@ def plot_wave(dirs: list[Path], out: Path, name: str = "wave", labels: list[str]
     compared with the PD reference interpolated to the FE nodes (the references' mismatch, Fig. 8).
     """
     runs = [_load(d) for d in dirs]
-    labels = labels or [f"{m.get('method', '?')} {Path(d).name}" for d, (_, m, _) in zip(dirs, runs)]
+    labels = labels or [_label(d, m) for d, (_, m, _) in zip(dirs, runs)]
     case0 = runs[0][2]
     L = case0.geometry.L
     c0 = math.sqrt(case0.material.E / case0.material.rho)
@@ -134,41 +179,12 @@ def plot_wave(dirs: list[Path], out: Path, name: str = "wave", labels: list[str]
     refs = {}
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for i, ((r, m, case), lab) in enumerate(zip(runs, labels)):
-        snaps = np.asarray(r.get("snapshot_t", []))
-        col = colors[i % len(colors)]
-        for model in ("fe", "pd"):
-            if f"x_{model}" not in r or snaps.size == 0:
-                continue
-            x = r[f"x_{model}"]
-            kw = dict(lw=1, color=col, ls="-" if model == "pd" else "--", label=f"{lab} ({model})")
-            for axx, tt in ((a1, t1), (a2, t2), (a3, t2)):
-                k = int(np.argmin(np.abs(snaps - tt)))
-                if abs(snaps[k] - tt) > 2 * case.time.dt:
-                    continue
-                axx.plot(x, r[f"snap_{model}"][k], **kw)
-                kw.pop("label", None)
-        # reflected wave: difference to the PD reference on the run's own grid
-        if reference and snaps.size and np.min(np.abs(snaps - t2)) <= 2 * case.time.dt:
-            key = (case.pd_dx, case.geometry.L, case.time.dt)
-            if key not in refs:
-                refs[key] = _pd_reference(case)
-            ref = refs[key]
-            if ref is not None:
-                xr, ur = M.snapshot_at(ref, "pd", t2)
-                z = _zone(m, case)
-                if "x_pd" in r and m.get("method") != "pd":
-                    x, u = M.snapshot_at(r, "pd", t2)
-                    sel = x > z[1]
-                    a4.plot(x[sel], u[sel] - np.interp(x[sel], xr, ur), lw=1, color=col, label=f"{lab}: R = {m.get('reflected_amplitude_R', float('nan')):.3g} m")
-                elif "x_fe" in r and "x_pd" not in r:
-                    x, u = M.snapshot_at(r, "fe", t2)
-                    sel = x >= front - 0.05
-                    a4.plot(x[sel], u[sel] - np.interp(x[sel], xr, ur), lw=1, color=col, label=f"{lab} (FE) - PD reference")
+        _wave_run(r, m, case, lab, colors[i % len(colors)], (a1, a2, a3, a4), refs, reference, front)
     if reference:
         ref = _pd_reference(case0) if any(m.get("method") not in ("fe", "pd") for _, m, _ in runs) else None
         if ref is not None:
             for axx, tt in ((a1, t1), (a2, t2), (a3, t2)):
-                xr, ur = M.snapshot_at(ref, "pd", tt)
+                xr, ur = _snapshot_at(ref, "pd", tt)
                 axx.plot(xr, ur, color="k", lw=2.2, alpha=0.3, label="PD reference", zorder=0)
     zone = _zone(runs[0][1], case0)
     a1.set_xlim(L - 1.5 * c0 * t1, L)
@@ -257,11 +273,11 @@ def plot_dispersion(study_dir: Path, out: Path, name: str = "dispersion") -> lis
     return _save(fig, Path(out), name)
 
 
-def plot_results(dirs: list[Path], out: Path, name: str = "plot", labels: list[str] | None = None, reference: bool = True, title: str = "") -> list[Path]:
+def plot_results(dirs: Runs, out: Path, name: str = "plot", labels: list[str] | None = None, reference: bool = True, title: str = "") -> list[Path]:
     """Tip figure for free-vibration results, snapshot figure for driven-wave results."""
-    case = load_case(Path(dirs[0]) / "case.toml")
-    fn = plot_wave if case.loading.drive is not None else plot_tip
-    return fn([Path(d) for d in dirs], Path(out), name=name, labels=labels, reference=reference, title=title)
+    runs = [d if isinstance(d, Result) else read_result(Path(d)) for d in dirs]
+    fn = plot_wave if runs[0].case.loading.drive is not None else plot_tip
+    return fn(runs, Path(out), name=name, labels=labels, reference=reference, title=title)
 
 
 def plot_study(study_dir: Path, out: Path | None = None) -> list[Path]:
@@ -281,3 +297,11 @@ def plot_study(study_dir: Path, out: Path | None = None) -> list[Path]:
         files += fn(dirs, out, name=f"{summary['name']}_{summary['plot']}", labels=labels, title=title)
     files += plot_metric(summary, out)
     return files
+
+
+def plot(results: Result | Path | str | Runs, out: Path | str, name: str = "plot", reference: bool = True) -> list[Path]:
+    """Figures (PNG and PDF in ``out``) of one or more results (Result objects or result
+    directories): the tip displacement for free vibration, the snapshots and the reflected wave
+    for wave propagation, each with the PD reference unless ``reference`` is False."""
+    runs = results if isinstance(results, list) else [results]
+    return plot_results(runs, Path(out), name=name, reference=reference)

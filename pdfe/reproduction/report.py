@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from coupling_manager.results import read_result
-from coupling_manager.study import DEFAULT_ROOT, list_studies, load_study
+from pdfe.coupling_manager.results import read_result
+from pdfe.reproduction.study import DEFAULT_ROOT, list_studies, load_study
 
 MAX_FIGURE_BYTES = 200_000
 PAPER_MAIN_AMPLITUDE = 1e-4  # m
@@ -38,8 +38,8 @@ def _runs(s: dict | None) -> list[dict]:
 def _r_estimate(root: Path, study: str, label: str) -> float | None:
     """Impedance-mismatch estimate A1 |v_FE - v_PD| / (v_FE + v_PD) (m) of a case-2 run's grids."""
     try:
-        from cases.loader import load_case
-        from solvers.splice import reflection_estimate
+        from pdfe.cases.loader import load_case
+        from pdfe.solvers.dispersion import reflection_estimate
 
         return float(reflection_estimate(load_case(root / study / label / "case.toml"))["R_estimate"])
     except Exception:  # noqa: BLE001
@@ -83,7 +83,7 @@ def _ref_differences(root: Path) -> dict:
     try:
         d = root / "ref_free_vibration"
         fe, pd = read_result(d / "method=fe"), read_result(d / "method=pd")
-        from cases.loader import load_case
+        from pdfe.cases.loader import load_case
 
         u0 = load_case(d / "method=pd" / "case.toml").loading.u0
         diff = np.abs(fe["tip_u"] - np.interp(fe["t"], pd["t"], pd["tip_u"])) / u0

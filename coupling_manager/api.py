@@ -1,0 +1,174 @@
+"""The Python API of a run: ``run(case, method, ...) -> Result``, results in memory.
+
+The command line (``pdfe run``) is a thin layer over :func:`run`; a study runs it in worker
+processes. Nothing is written unless ``out`` is given.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import shutil
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+from pdfe.cases.loader import case_to_toml, load_case
+from pdfe.cases.schema import Case
+from pdfe.coupling_manager.endpoints import Endpoint, InprocEndpoint
+from pdfe.coupling_manager.launch import Launched, start_solver, wait_ready
+from pdfe.coupling_manager.metrics import result_from
+from pdfe.coupling_manager.recording import LogCapture
+from pdfe.coupling_manager.results import Result, prepare_output_dir, write_result_dir
+from pdfe.coupling_manager.runner import RunOutcome, run_solver
+from pdfe.coupling_manager.schwarz import Schwarz
+from pdfe.protocols.client import ZmqEndpoint
+from pdfe.protocols.lifecycle import Solver
+from pdfe.protocols.registry import build_solver, check_method
+from pdfe.protocols.security import ClientKeys, KeyPair, client_keys_from_dir, private_dir
+from pdfe.solvers.partition import schwarz_layout
+
+log = logging.getLogger("pdfe")
+
+DEFAULT_METHOD = "schwarz"
+
+
+class RunFailed(RuntimeError):
+    """A run stopped early; ``result`` holds everything up to the last step both solvers committed."""
+
+    def __init__(self, message: str, result: Result):
+        super().__init__(message)
+        self.result = result
+
+
+def run(
+    case: Case | str | Path,
+    method: str | None = None,
+    *,
+    fe: Solver | Endpoint | str | None = None,
+    pd: Solver | Endpoint | str | None = None,
+    transport: str = "zmq",
+    mode: str = "auto",
+    keys: str | Path | None = None,
+    out: str | Path | None = None,
+    overwrite: bool = False,
+    quiet: bool = True,
+    peer_timeout_s: float = 3.0,
+    pin_cpus: dict[str, int] | None = None,
+) -> Result:
+    """Run ``case`` (a :class:`~pdfe.cases.schema.Case`, a built-in name or a TOML path) with ``method``.
+
+    Methods: every registered solver kind run alone (``fe``, ``pd``, ``arlequin``, ``splice``, ...)
+    or ``schwarz`` (default). For Schwarz, ``fe`` / ``pd`` may be Solver objects, endpoints, or
+    endpoint strings of solvers started elsewhere (``tcp://host:port``; ``keys`` the directory of
+    ``pdfe keys``); the others are launched as processes (``transport='zmq'``) or built in this
+    process (``'inproc'``). ``mode``: 'auto', 'peer', 'relay' (see :class:`Schwarz`).
+
+    Returns the :class:`Result` (arrays and metrics in memory). With ``out`` the result directory
+    is checked before anything is computed and written at the end (``overwrite`` replaces an
+    earlier run's). Input errors raise ValueError before anything runs; a failure while stepping
+    raises :class:`RunFailed` carrying the partial result (written to ``out`` too).
+    """
+    case = case if isinstance(case, Case) else load_case(case)
+    method = check_method(method or DEFAULT_METHOD)
+    if transport not in ("zmq", "inproc"):
+        raise ValueError(f"transport {transport!r} is not valid; valid: 'zmq', 'inproc'")
+    out_dir = prepare_output_dir(Path(out), overwrite) if out is not None else None
+    t0 = time.perf_counter()
+    with LogCapture() as cap:
+        _log_case(case, method)
+        if method == "schwarz":
+            outcome = _run_schwarz(case, fe, pd, transport, mode, keys, quiet, peer_timeout_s, pin_cpus)
+        else:
+            solver = build_solver(method, case, "reference")  # input errors raise here, before any write
+            info = solver.describe()
+            log.info("solver %s: %d nodes, dt_critical = %.6g s", info.name, info.n_nodes, info.dt_critical)
+            outcome = run_solver(case, solver, quiet, desc=f"{case.name}/{method}")
+        if outcome.status != "ok":
+            log.error("run failed: %s", outcome.error)
+        result = result_from(case, method, outcome, "", time.perf_counter() - t0)
+        log.info("done in %.3f s: %s", result.metrics["wall_seconds"], {k: v for k, v in result.metrics.items() if isinstance(v, (int, float))})
+    result.log = cap.text
+    if out_dir is not None:
+        write_result_dir(out_dir, case, result.arrays, result.metrics, result.log, result.files)
+    if result.status != "ok":
+        where = f"; results up to the last committed step are in {out_dir}" if out_dir is not None else ""
+        raise RunFailed(f"{result.metrics.get('error')}{where}", result)
+    return result
+
+
+def _log_case(case: Case, method: str) -> None:
+    log.info("case %s, method %s, %d steps of dt = %.6g s to t_end = %.6g s", case.name, method, case.n_steps, case.time.dt, case.time.t_end)
+    for sec, dx_adj in (("fe", case.fe_dx), ("pd", case.pd_dx)):
+        given = getattr(case, sec).dx
+        if abs(dx_adj - given) > 1e-12 * given:
+            log.info("%s.dx adjusted from %.6g m to %.9g m so that L is a whole number of cells", sec, given, dx_adj)
+
+
+def _run_schwarz(case: Case, fe, pd, transport: str, mode: str, keys, quiet: bool, peer_timeout_s: float, pin) -> RunOutcome:
+    schwarz_layout(case)  # a bad layout is an input error: say so here, not from a child process
+    if transport == "inproc" and fe is None and pd is None:
+        fe, pd = build_solver("fe", case, "schwarz"), build_solver("pd", case, "schwarz")
+        return Schwarz(fe, pd, case, mode=mode, log=log).loop(quiet)
+    with solver_processes(case, fe, pd, keys, pin) as (fe_ep, pd_ep, launched):
+        t_setup = time.perf_counter()
+        coupling = Schwarz(fe_ep, pd_ep, case, mode=mode, log=log, local=len(launched) == 2, peer_timeout_s=peer_timeout_s)
+        outcome = coupling.loop(quiet)
+        outcome.extra["setup_seconds"] = time.perf_counter() - t_setup
+        if coupling.failed is not None:  # the other solver may be mid-run, waiting for its dead peer: stop both now
+            launched.failed.update(la.name for la in launched)
+        return outcome
+
+
+class _Launched(list):
+    """The processes a run launched, and the names of those that failed."""
+
+    failed: set[str]
+
+
+@contextlib.contextmanager
+def solver_processes(case: Case, fe, pd, keys, pin: dict[str, int] | None = None) -> Iterator[tuple[Endpoint, Endpoint, _Launched]]:
+    """Endpoints for the FE and PD solvers of a Schwarz run: given ones, connected ones (endpoint
+    strings) and launched ones (the rest). On exit launched solvers are shut down (a failed one
+    killed), connected ones get ``bye``, and the private run directory is removed."""
+    workdir = private_dir("pdfe-run-")
+    launched = _Launched()
+    launched.failed = set()
+    eps: dict[str, Endpoint] = {}
+    client = KeyPair.new()
+    try:
+        (workdir / "case.toml").write_text(case_to_toml(case))
+        given_keys: ClientKeys | None = client_keys_from_dir(keys) if keys is not None else None
+        for kind, given in (("fe", fe), ("pd", pd)):
+            if isinstance(given, str):
+                eps[kind] = ZmqEndpoint(given, kind, keys=given_keys)
+            elif isinstance(given, Solver):
+                eps[kind] = InprocEndpoint(given, kind)
+            elif given is not None:
+                eps[kind] = given
+        for kind in ("fe", "pd"):  # start both before waiting for either: their imports overlap
+            if kind not in eps:
+                launched.append(start_solver(kind, workdir / "case.toml", kind, workdir, client, cpu=(pin or {}).get(kind)))
+        try:
+            for la in launched:
+                wait_ready(la)
+        except (RuntimeError, ValueError):
+            for la in launched:
+                la.stop(grace=0.0)
+            raise
+        for la in launched:
+            eps[la.name] = ZmqEndpoint(la.endpoint, la.name, process=la.process, keys=la.keys)
+            log.info("launched %s solver, pid %d, serving %s (CURVE)", la.name, la.process.pid, la.endpoint)
+        yield eps["fe"], eps["pd"], launched
+    finally:
+        names = {la.name for la in launched}
+        for name, ep in eps.items():
+            if isinstance(ep, ZmqEndpoint):
+                if name in names and name not in launched.failed and ep.alive() is None and ep.session:
+                    ep.shutdown(timeout_s=1.0)
+                elif name not in names and ep.session:
+                    ep.bye(timeout_s=1.0)
+                ep.close()
+        for la in launched:
+            la.stop(grace=0.0 if la.name in launched.failed else 1.0)
+        shutil.rmtree(workdir, ignore_errors=True)

@@ -1,0 +1,269 @@
+"""The manager's side of the protocol: a solver process behind a ZeroMQ DEALER socket.
+
+:class:`ZmqEndpoint` holds one solver's session (``hello`` ... ``bye``/``shutdown``);
+:class:`ZmqDirectPath` runs chunks of steps on two endpoints that exchange their layers
+directly. Every wait is bounded by a timeout and, for a solver launched here, a liveness check
+of its process; failures raise :class:`SolverFailure` naming the solver, the operation, the
+time step and the iteration.
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from typing import Any
+
+import numpy as np
+import zmq
+
+from pdfe.protocols import messages as m
+from pdfe.protocols.lifecycle import PROTOCOL_VERSION, SolverInfo
+from pdfe.protocols.security import ClientKeys, apply_client
+from pdfe.protocols.wire import FrameError, decode_header, encode, validate
+
+
+class SolverFailure(RuntimeError):
+    """A solver died, hung past its timeout or replied with an error; the message says which and where.
+
+    ``solver`` is its name, ``op`` the operation, ``step`` / ``iteration`` where it happened,
+    ``code`` the protocol error code (or 'died', 'timeout'), ``committed`` the solver's last
+    committed step when it said so.
+    """
+
+    def __init__(self, solver: str, message: str, step: int | None = None, iteration: int | None = None,
+                 op: str | None = None, code: str = "", committed: int | None = None):
+        where = "" if step is None else f" at time step {step}" + ("" if iteration is None else f", iteration {iteration}")
+        during = f" during {op!r}" if op else ""
+        super().__init__(f"solver {solver!r}{where}{during}: {message}")
+        self.solver, self.step, self.iteration, self.op, self.code, self.committed = solver, step, iteration, op, code, committed
+
+
+class ZmqEndpoint:
+    """A solver process behind a DEALER socket (one session). Every wait is bounded."""
+
+    transport = "zmq"
+
+    def __init__(self, endpoint: str, name: str, process=None, timeout_s: float = 10.0,
+                 keys: ClientKeys | None = None, ctx: zmq.Context | None = None):
+        self.endpoint, self.name, self.process = endpoint, name, process
+        self.timeout_s = timeout_s
+        self.keys = keys
+        self.ctx = ctx or zmq.Context.instance()
+        self.sock = self.ctx.socket(zmq.DEALER)
+        self.sock.setsockopt(zmq.LINGER, 0)
+        self.sock.setsockopt(zmq.SNDTIMEO, 1000)
+        if keys is not None and endpoint.startswith("tcp://"):
+            apply_client(self.sock, keys.client, keys.server_public)
+        self.sock.connect(endpoint)
+        self._ids = itertools.count(1)
+        self._waiting: tuple[int, str, int | None, int | None] | None = None
+        self.session = ""
+        self.info: SolverInfo | None = None
+        self.capabilities: frozenset[str] = frozenset()
+        self.peer_public_key = ""
+        self.run_seconds = 0.0  # direct data path: time inside 'run' requests, and waiting for the peer
+        self.wait_seconds = 0.0
+
+    # -- transport ------------------------------------------------------------------------------
+    def send(self, msg: m.Request, arrays: dict[str, np.ndarray] | None = None, step: int | None = None, it: int | None = None) -> None:
+        """Send a request (the previous one's reply must have been received)."""
+        try:
+            self.sock.send_multipart(encode(msg, arrays), copy=False)
+        except zmq.Again:
+            raise SolverFailure(self.name, "could not send (no connection to the solver)", step, it, msg.op, "timeout") from None
+        self._waiting = (msg.id, msg.op, step, it)
+
+    def alive(self) -> str | None:
+        """None while the solver's process runs (or is not ours to watch), else how it ended."""
+        if self.process is not None and self.process.poll() is not None:
+            return f"process exited with code {self.process.returncode}"
+        return None
+
+    def recv(self, model: type[m.Reply], timeout_s: float | None = None) -> tuple[Any, dict[str, np.ndarray]]:
+        """Wait for the reply to the last request; raise SolverFailure on death, timeout or error reply."""
+        req_id, op, step, it = self._waiting
+        timeout = self.timeout_s if timeout_s is None else timeout_s
+        deadline = time.monotonic() + timeout
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise SolverFailure(self.name, f"no reply within {timeout:.3g} s (hung?)", step, it, op, "timeout")
+            if self.sock.poll(min(100, max(1, int(left * 1000)))):
+                frames = self.sock.recv_multipart(copy=False)
+                try:
+                    header, arrays = decode_header(frames)
+                except FrameError as err:
+                    raise SolverFailure(self.name, f"undecodable reply: {err}", step, it, op, "bad_frame") from None
+                if header.get("id") not in (req_id, -1):
+                    continue  # a late reply to an earlier, timed-out request
+                self._waiting = None
+                if header.get("ok") is not True:
+                    err = m.ErrorReply.model_validate(header)
+                    raise SolverFailure(self.name, f"[{err.code}] {err.message}", step, it, op, err.code, err.step)
+                try:
+                    return validate(model, header), arrays
+                except FrameError as err:
+                    raise SolverFailure(self.name, f"reply does not follow the protocol: {err}", step, it, op, "schema") from None
+            dead = self.alive()
+            if dead:
+                raise SolverFailure(self.name, dead, step, it, op, "died")
+
+    def request(self, msg: m.Request, arrays=None, model: type[m.Reply] = m.EmptyReply, timeout_s: float | None = None,
+                step: int | None = None, it: int | None = None):
+        self.send(msg, arrays, step, it)
+        return self.recv(model, timeout_s)
+
+    def _id(self) -> int:
+        return next(self._ids)
+
+    def _s(self) -> dict:
+        return {"id": self._id(), "session": self.session}
+
+    # -- session -------------------------------------------------------------------------------
+    def hello(self, timeout_s: float = 5.0) -> tuple[SolverInfo, frozenset[str]]:
+        """Open the session; the solver's description (x from the data frame) and capabilities."""
+        rep, arr = self.request(m.HelloRequest(id=self._id(), protocol_version=PROTOCOL_VERSION, client="pdfe-manager"),
+                                model=m.HelloReply, timeout_s=timeout_s, step=None)
+        if "x" not in arr:
+            raise SolverFailure(self.name, "hello reply without the node coordinates array 'x'", op="hello", code="schema")
+        try:
+            self.info = SolverInfo.model_validate({**rep.info, "x": np.array(arr["x"])})
+        except ValueError as err:
+            raise SolverFailure(self.name, f"hello info does not follow the protocol: {err}", op="hello", code="schema") from None
+        self.session, self.capabilities, self.peer_public_key = rep.session, frozenset(rep.capabilities), rep.peer_public_key
+        return self.info, self.capabilities
+
+    def describe(self) -> SolverInfo:
+        return self.info
+
+    def bye(self, timeout_s: float = 1.0) -> None:
+        try:
+            self.request(m.ByeRequest(**self._s()), timeout_s=timeout_s)
+        except SolverFailure:
+            pass
+
+    def shutdown(self, timeout_s: float = 1.0) -> None:
+        try:
+            self.request(m.ShutdownRequest(**self._s()), timeout_s=timeout_s)
+        except SolverFailure:
+            pass
+
+    def close(self) -> None:
+        self.sock.close(0)
+
+    # -- lifecycle -------------------------------------------------------------------------------
+    def advance_send(self, step: int, it: int, inputs: dict[str, np.ndarray], outputs: list[str], commit_step: int | None = None) -> None:
+        self.send(m.AdvanceRequest(**self._s(), step=step, iter=it, outputs=outputs, commit_step=commit_step), inputs, step, it)
+
+    def advance_recv(self, step: int, it: int) -> dict[str, np.ndarray]:
+        return self.recv(m.AdvanceReply)[1]
+
+    def commit_send(self, step: int, it: int = 0) -> None:
+        self.send(m.CommitRequest(**self._s(), step=step, iter=it), None, step, it or None)
+
+    def commit_recv(self, step: int) -> None:
+        self.recv(m.StepReply)
+
+    def checkpoint(self, step: int) -> None:
+        self.request(m.CheckpointRequest(**self._s(), step=step), model=m.StepReply, step=step)
+
+    def restore(self, step: int, it: int = 1) -> None:
+        self.request(m.RestoreRequest(**self._s(), step=step, iter=it), model=m.StepReply, step=step, it=it)
+
+    def state_get(self, step: int) -> dict[str, np.ndarray]:
+        _, arr = self.request(m.StateGetRequest(**self._s(), step=step), model=m.StateReply, step=step)
+        return {k: v.copy() for k, v in arr.items()}
+
+    def state_set(self, step: int, state: dict[str, np.ndarray]) -> None:
+        self.request(m.StateSetRequest(**self._s(), step=step), state, model=m.StepReply, step=step)
+
+    def fields(self) -> dict[str, np.ndarray]:
+        return {k: v.copy() for k, v in self.request(m.FieldsRequest(**self._s()), model=m.FieldsReply)[1].items()}
+
+    def probe_history(self, first_row: int = 0, timeout_s: float | None = None) -> dict[str, np.ndarray]:
+        _, arr = self.request(m.HistoryRequest(**self._s(), first_row=first_row), model=m.HistoryReply, timeout_s=timeout_s)
+        return _history(arr)
+
+    # -- direct data path ------------------------------------------------------------------------
+    def peer_bind(self, local: bool, peer_public_key: str) -> tuple[str, str]:
+        rep, _ = self.request(m.PeerBindRequest(**self._s(), local=local, peer_public_key=peer_public_key), model=m.PeerBindReply)
+        return rep.endpoint, rep.public_key
+
+    def peer_connect(self, endpoint: str, public_key: str) -> None:
+        self.request(m.PeerConnectRequest(**self._s(), endpoint=endpoint, public_key=public_key))
+
+    def peer_setup(self, send_layer: str, recv_layer: str, weights: np.ndarray, peer_shape: tuple[int, int], peer_timeout_s: float) -> None:
+        self.request(
+            m.PeerSetupRequest(**self._s(), send_layer=send_layer, recv_layer=recv_layer, peer_shape=list(peer_shape), peer_timeout_s=peer_timeout_s),
+            {"weights": weights},
+        )
+
+    def run_send(self, first_step: int, n_steps: int) -> None:
+        self.send(m.RunRequest(**self._s(), step=first_step, n_steps=n_steps), None, first_step, 1)
+
+    def run_recv(self, timeout_s: float) -> tuple[m.RunReply, dict[str, np.ndarray]]:
+        rep, arr = self.recv(m.RunReply, timeout_s)
+        self.run_seconds += rep.seconds
+        self.wait_seconds += rep.wait_seconds
+        return rep, _history(arr)
+
+
+def _history(arr: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    out = {k: v.copy() for k, v in arr.items()}
+    if "step" in out:
+        out["step"] = out["step"].astype(np.int64)
+    return out
+
+
+class ZmqDirectPath:
+    """Two solver processes exchanging their layers directly; the manager sends ``run`` chunks."""
+
+    def __init__(self, fe: ZmqEndpoint, pd: ZmqEndpoint, local: bool, fe_cfg: tuple, pd_cfg: tuple, peer_timeout_s: float):
+        """``*_cfg`` = (send_layer, recv_layer, weights [n_recv, n_peer_send], peer_shape); PD binds, FE connects."""
+        self.fe, self.pd = fe, pd
+        endpoint, key = pd.peer_bind(local, fe.peer_public_key)
+        fe.peer_connect(endpoint, key)
+        fe.peer_setup(*fe_cfg, peer_timeout_s)
+        pd.peer_setup(*pd_cfg, peer_timeout_s)
+        self.endpoint = endpoint
+        self.peer_timeout_s = peer_timeout_s
+
+    def run(self, first: int, n: int, timeout_s: float) -> list[dict[str, np.ndarray]]:
+        """Run steps ``first .. first + n - 1`` on both; return their history rows of those steps.
+
+        A dead or silent solver is reported as soon as it is seen: a solver whose peer went
+        silent reports ``peer_timeout``, and the silent one is named.
+        """
+        eps = (self.fe, self.pd)
+        for ep in eps:
+            ep.run_send(first, n)
+        rows: list[dict | None] = [None, None]
+        poller = zmq.Poller()
+        for ep in eps:
+            poller.register(ep.sock, zmq.POLLIN)
+        deadline = time.monotonic() + timeout_s
+        last = first + n - 1
+        while any(r is None for r in rows):
+            ready = dict(poller.poll(100))
+            for k, ep in enumerate(eps):
+                if rows[k] is None and ep.sock in ready:
+                    try:
+                        rows[k] = ep.run_recv(1.0)[1]
+                    except SolverFailure as err:
+                        if err.code in ("peer_timeout", "peer_error"):  # the other solver went silent: blame it
+                            other = eps[1 - k]
+                            what = other.alive() or "stopped answering (hung?)"
+                            raise SolverFailure(other.name, f"{what}: its peer {ep.name!r} reports: {err}", first, 1, "run",
+                                                "died" if other.alive() else "timeout") from err
+                        raise
+            for k, ep in enumerate(eps):
+                dead = ep.alive() if rows[k] is None else None
+                if dead:
+                    raise SolverFailure(ep.name, f"{dead} while running steps {first}-{last}", first, 1, "run", "died")
+            if any(r is None for r in rows) and time.monotonic() > deadline:
+                k = rows.index(None)
+                raise SolverFailure(eps[k].name, f"no reply within {timeout_s:.3g} s while running steps {first}-{last} (hung?)", first, 1, "run", "timeout")
+        return rows
+
+    def stats(self) -> dict[str, float]:
+        return {f"peer_{k}_{ep.name}": getattr(ep, f"{k}_seconds") for ep in (self.fe, self.pd) for k in ("run", "wait")}

@@ -1,0 +1,170 @@
+"""The direct data path (capability ``peer-explicit``): explicit solvers exchange their interface
+layers with each other once per time step, without the manager in between.
+
+The per-step loop of one solver is written once, as the generator :func:`exchange_steps`; a
+driver feeds it the peer's values. A solver process drives it with a :class:`PeerLink` (one
+ZeroMQ PAIR frame each way per step, :mod:`pdfe.protocols.server`); the in-process coupling
+drives two of them in turn (:func:`run_pair`). Both therefore do bitwise the same arithmetic.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Generator
+
+import numpy as np
+import zmq
+
+from pdfe.protocols.lifecycle import Solver, SplitStep
+from pdfe.protocols.wire import F64, map_interface
+
+SEND, RECV = "send", "recv"
+#: what exchange_steps yields: (SEND, step, values to send) or (RECV, step, None)
+Event = tuple[str, int, np.ndarray | None]
+
+
+class PeerFailure(RuntimeError):
+    """The peer sent nothing in time or sent a frame that does not fit; ``code`` says which."""
+
+    def __init__(self, code: str, message: str):
+        super().__init__(message)
+        self.code = code
+
+
+def exchange_steps(
+    solver: Solver, send_layer: str, recv_layer: str, weights: np.ndarray, first: int, n: int, self_check_every: int = 256
+) -> Generator[Event, np.ndarray | None, None]:
+    """The direct data path's loop of one solver over steps ``first .. first + n - 1``.
+
+    Yields ``(SEND, step, values)`` when the output layer's values for ``step`` are ready and
+    ``(RECV, step, None)`` when it needs the peer's output values for ``step`` (sent back into
+    the generator, ``[n_peer_out, dim]``); they are mapped by ``weights`` onto the input layer,
+    the step is completed and committed.
+
+    With the :class:`~pdfe.protocols.lifecycle.SplitStep` phases the bulk force is computed while
+    the peer's values are in flight, and the next step's output values (``early_output``, bitwise
+    those of the next predict, checked every ``self_check_every`` steps) leave as soon as the
+    peer's data is in. Other solvers step twice (the first with stale inputs: exact for
+    explicit output layers).
+    """
+    last = first + n - 1
+    if not isinstance(solver, SplitStep):
+        for step in range(first, last + 1):
+            solver.step()
+            peer = yield SEND, step, solver.get_interface(send_layer)
+            peer = yield RECV, step, None
+            solver.set_interface(recv_layer, map_interface(weights, peer))
+            solver.step()
+            solver.commit()
+        return
+    solver.predict()
+    yield SEND, first, solver.trial_values(send_layer)
+    for step in range(first, last + 1):
+        solver.interior()
+        peer = yield RECV, step, None
+        solver.set_interface(recv_layer, map_interface(weights, peer))
+        if step < last:
+            nxt = solver.early_output(send_layer)
+            yield SEND, step + 1, nxt
+        solver.correct()
+        solver.commit()
+        if step < last:
+            solver.predict()
+            if step % self_check_every == 0 and not np.array_equal(nxt, solver.trial_values(send_layer)):
+                raise RuntimeError(f"early output of step {step + 1} differs from its predict(): the split step is inconsistent")
+
+
+def run_pair(a: Generator[Event, np.ndarray | None, None], b: Generator[Event, np.ndarray | None, None]) -> None:
+    """Drive two :func:`exchange_steps` loops in one process, each receiving what the other sends."""
+    gens, events, mail, done = (a, b), [next(a), next(b)], ({}, {}), [False, False]
+    while not all(done):
+        moved = False
+        for i in (0, 1):
+            while not done[i]:
+                kind, step, values = events[i]
+                if kind == RECV and step not in mail[i]:
+                    break
+                try:
+                    if kind == SEND:
+                        mail[1 - i][step] = values
+                        events[i] = gens[i].send(None)
+                    else:
+                        events[i] = gens[i].send(mail[i].pop(step))
+                except StopIteration:
+                    done[i] = True
+                moved = True
+        if not moved:
+            raise RuntimeError("direct data path deadlocked: both solvers wait for the other's values")
+
+
+class PeerLink:
+    """One solver's end of the direct data path over a ZeroMQ PAIR socket: one float64 frame
+    ``[step, values...]`` each way per step."""
+
+    def __init__(self, sock: zmq.Socket):
+        self.sock = sock
+        self.sock.setsockopt(zmq.LINGER, 0)
+        self.timeout_s = 5.0
+        self.shape_in: tuple[int, int] | None = None
+        self._buf = np.empty(1)
+        self.wait = 0.0  # seconds spent blocked in receive (exposed latency)
+
+    def configure(self, shape_out: tuple[int, int], shape_in: tuple[int, int], timeout_s: float) -> None:
+        """Frame sizes (own send layer, peer's send layer: [n_nodes, dim]) and the wait bound (s)."""
+        self.timeout_s = float(timeout_s)
+        ms = max(1, int(self.timeout_s * 1000))
+        self.sock.setsockopt(zmq.RCVTIMEO, ms)
+        self.sock.setsockopt(zmq.SNDTIMEO, ms)
+        self.shape_in = (int(shape_in[0]), int(shape_in[1]))
+        self._buf = np.empty(1 + shape_out[0] * shape_out[1])
+
+    @property
+    def ready(self) -> bool:
+        """True once :meth:`configure` was called."""
+        return self.shape_in is not None
+
+    def send(self, step: int, values: np.ndarray) -> None:
+        """Send this step's output-layer values."""
+        buf = self._buf
+        buf[0] = step
+        buf[1:] = np.asarray(values).reshape(-1)
+        try:
+            self.sock.send(buf, copy=True)
+        except zmq.Again:
+            raise PeerFailure("peer_timeout", f"peer took no frame for {self.timeout_s:g} s at step {step}") from None
+
+    def recv(self, step: int) -> np.ndarray:
+        """The peer's output values for ``step``, ``[n_peer_out, dim]`` (checked before use)."""
+        t0 = time.perf_counter()
+        try:
+            msg = self.sock.recv(copy=True)
+        except zmq.Again:
+            raise PeerFailure("peer_timeout", f"peer sent nothing for {self.timeout_s:g} s at step {step}") from None
+        finally:
+            self.wait += time.perf_counter() - t0
+        got = np.frombuffer(msg, dtype=F64)
+        n_in = self.shape_in[0] * self.shape_in[1]
+        if got.size != n_in + 1 or got[0] != step or not np.all(np.isfinite(got)):
+            raise PeerFailure(
+                "bad_frame",
+                f"peer frame for step {got[0] if got.size else '?'} with {got.size - 1} values; expected step {step} "
+                f"with {n_in} finite values",
+            )
+        return got[1:].reshape(self.shape_in)
+
+    def drive(self, gen: Generator[Event, np.ndarray | None, None]) -> None:
+        """Run one :func:`exchange_steps` loop against the peer at the other end of the socket."""
+        event = next(gen)
+        while True:
+            kind, step, values = event
+            try:
+                if kind == SEND:
+                    self.send(step, values)
+                    event = gen.send(None)
+                else:
+                    event = gen.send(self.recv(step))
+            except StopIteration:
+                return
+
+    def close(self) -> None:
+        self.sock.close(0)

@@ -1,0 +1,45 @@
+"""The one registry of solver kinds: the ``pdfe.solvers`` entry-point group.
+
+A kind maps to ``build(case, role) -> Solver``; roles are ``"reference"`` (the whole problem,
+i.e. a monolithic method: ``fe``, ``pd``, ``arlequin``, ``splice``, or a third-party kind) and
+``"schwarz"`` (a Schwarz subdomain). A package adds its own kind with::
+
+    [project.entry-points."pdfe.solvers"]
+    mykind = "mypkg.module:build"
+
+Methods a run can use are the registered kinds plus ``schwarz`` (two kinds coupled).
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from importlib.metadata import EntryPoint, entry_points
+
+GROUP = "pdfe.solvers"
+COUPLED_METHODS = ("schwarz",)
+
+
+@lru_cache(maxsize=1)
+def solver_kinds() -> dict[str, EntryPoint]:
+    """Registered solver kinds: name -> entry point (loaded on use)."""
+    return {ep.name: ep for ep in entry_points(group=GROUP)}
+
+
+def methods() -> tuple[str, ...]:
+    """Every method ``pdfe run --method`` accepts: the registered kinds, then the coupled ones."""
+    return tuple(sorted(solver_kinds())) + COUPLED_METHODS
+
+
+def check_method(method: str, field: str = "--method") -> str:
+    """Return ``method`` if it is known, else raise ValueError naming the valid ones."""
+    if method not in methods():
+        raise ValueError(f"{field} {method!r} is not valid; valid methods: {', '.join(methods())}")
+    return method
+
+
+def build_solver(kind: str, case, role: str = "reference"):
+    """Construct a registered solver kind for ``case`` in ``role`` ('reference' or 'schwarz')."""
+    eps = solver_kinds()
+    if kind not in eps:
+        raise ValueError(f"solver kind {kind!r} is not registered in {GROUP!r}; registered: {', '.join(sorted(eps))}")
+    return eps[kind].load()(case, role)

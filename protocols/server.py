@@ -1,0 +1,517 @@
+"""Serve any :class:`~pdfe.protocols.lifecycle.Solver` over ZeroMQ: protocol version 2.
+
+One ROUTER socket, requests handled one at a time (``docs/protocol.md`` is the specification):
+
+* **sessions** — ``hello`` opens the one controlling session, bound to the client's ZeroMQ
+  identity and a random token; state-changing requests from anyone else get ``busy`` and change
+  nothing; read-only observers only when the solver was started to allow them;
+* **authentication** — CURVE on TCP (:mod:`pdfe.protocols.security`); ipc only in a private
+  0700 directory; no path or address from the wire is ever bound, and only the peer endpoint
+  the manager relays is dialled;
+* **strict validation before any state change** — exact shapes, finite values, strict types,
+  bounded sizes and nesting; a failed request changes nothing (``run`` commits step by step
+  and reports where it stopped); a client's error costs one log line, never a traceback;
+* **idempotent retries** — the last cached op's reply is kept per session, keyed by the
+  request's bytes (without its id), so a retried request is never executed twice.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import re
+import secrets
+import time
+from dataclasses import dataclass
+
+import msgpack
+import numpy as np
+import zmq
+
+from pdfe.protocols import messages as m
+from pdfe.protocols.lifecycle import (
+    CAP_CHECKPOINT,
+    CAP_STATE,
+    PROTOCOL_VERSION,
+    CallOrderError,
+    Checkpointing,
+    Solver,
+    capabilities,
+)
+from pdfe.protocols.peer import PeerFailure, PeerLink, exchange_steps
+from pdfe.protocols.security import (
+    CONTROL_DOMAIN,
+    PEER_DOMAIN,
+    Allowlist,
+    KeyPair,
+    SecurityError,
+    ServerKeys,
+    apply_client,
+    apply_server,
+    host_of,
+    is_loopback,
+    private_dir,
+    start_authenticator,
+)
+from pdfe.protocols.wire import F64, FrameError, decode_header, encode, validate
+
+log = logging.getLogger("pdfe.server")
+
+_TCP = re.compile(r"^tcp://(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.-]+):([0-9]{1,5})$")
+_IPC = re.compile(r"^ipc:///[A-Za-z0-9_./-]+$")
+
+
+class _Fail(Exception):
+    def __init__(self, code: str, message: str):
+        super().__init__(message)
+        self.code = code
+
+
+@dataclass
+class Session:
+    """A client the solver talks to: its ZeroMQ identity and the token hello gave it."""
+
+    identity: bytes
+    token: str
+    observer: bool
+    client: str
+    cache_key: bytes | None = None
+    cache_reply: list | None = None
+
+
+def check_bind(bind: str, keys: ServerKeys | None, insecure: bool) -> str:
+    """The endpoint to bind, or SecurityError: TCP hosts other than loopback need CURVE keys (or
+    ``insecure``); ipc is allowed only as ``ipc://`` (the solver picks a path in its own 0700 dir)."""
+    if bind.startswith("tcp://"):
+        host = host_of(bind)
+        if keys is None and not is_loopback(host) and not insecure:
+            raise SecurityError(
+                f"--bind {bind}: listening on {host!r} (not loopback) without CURVE keys would let anyone who reaches "
+                "this host drive the solver; give --keys DIR (see pdfe keys) or, knowingly, --insecure"
+            )
+        return bind
+    if bind in ("ipc://", "ipc://*"):
+        return "ipc://"
+    raise SecurityError(f"--bind {bind!r}: give tcp://HOST:PORT (PORT may be *) or ipc:// (a path in a private directory is chosen)")
+
+
+def max_message_bytes(info) -> int:
+    """Largest legitimate request for this solver (bytes): a state_set of every dof, or peer weights."""
+    n_dofs = info.n_nodes * info.dim
+    n_in = sum(len(li.nodes) for li in info.layers.values() if li.role == "input")
+    return 65536 + 8 * (4 * n_dofs + n_in * max(info.n_nodes, 4096))
+
+
+class SolverServer:
+    """Serve ``solver`` on ``bind`` until a shutdown request, SIGTERM or the parent's death."""
+
+    def __init__(
+        self,
+        solver: Solver,
+        bind: str = "tcp://127.0.0.1:*",
+        *,
+        keys: ServerKeys | None = None,
+        insecure: bool = False,
+        allow_observers: bool = False,
+        parent_pid: int | None = None,
+    ):
+        self.solver = solver
+        self.info = solver.describe()
+        self.caps = sorted({"advance-commit"} | (capabilities(solver) & {CAP_CHECKPOINT, CAP_STATE})
+                           | ({"peer-explicit"} if self.info.explicit_interface else set()))
+        self.keys = keys
+        self.allow_observers = allow_observers
+        self.parent_pid = parent_pid
+        self.max_bytes = max_message_bytes(self.info)
+        self.ctx = zmq.Context()
+        self._dir = None  # private 0700 directory for ipc endpoints, made on first use
+        self._allow = Allowlist()
+        self._auth = None
+        self.peer_keys = KeyPair.new() if keys is not None else None
+        bind = check_bind(bind, keys, insecure)
+        self.sock = self.ctx.socket(zmq.ROUTER)
+        self.sock.setsockopt(zmq.LINGER, 0)
+        self.sock.setsockopt(zmq.MAXMSGSIZE, self.max_bytes)
+        self.sock.setsockopt(zmq.SNDTIMEO, 1000)
+        if keys is not None:
+            for c in keys.clients:
+                self._allow.allow(CONTROL_DOMAIN, c)
+            self._auth = start_authenticator(self.ctx, self._allow)
+            apply_server(self.sock, keys, CONTROL_DOMAIN)
+        self.sock.bind(bind if bind != "ipc://" else f"ipc://{self._private_dir()}/control.ipc")
+        self.endpoint = self.sock.getsockopt_string(zmq.LAST_ENDPOINT)
+        self.session: Session | None = None
+        self.observers: dict[str, Session] = {}
+        self.peer: PeerLink | None = None
+        self._checkpoint_step: int | None = None
+        self._stop = False
+
+    def _private_dir(self):
+        if self._dir is None:
+            self._dir = private_dir("pdfe-solver-")
+        return self._dir
+
+    @property
+    def committed(self) -> int:
+        """The solver's last committed step."""
+        return int(self.solver.committed_step())
+
+    # -- main loop ----------------------------------------------------------------------
+    def serve_forever(self) -> None:
+        """Handle requests until stopped (shutdown, SIGTERM via the caller's handler, parent gone)."""
+        poller = zmq.Poller()
+        poller.register(self.sock, zmq.POLLIN)
+        try:
+            while not self._stop:
+                if not poller.poll(250):
+                    if self.parent_pid is not None and os.getppid() != self.parent_pid:
+                        log.warning("parent %d is gone: exiting", self.parent_pid)
+                        break
+                    continue
+                frames = self.sock.recv_multipart(copy=False)
+                if len(frames) < 2:
+                    continue  # an identity frame alone: nothing to answer
+                ident = frames[0].bytes
+                reply = self._handle(ident, frames[1:])
+                try:
+                    self.sock.send_multipart([ident, *reply], copy=False)
+                except zmq.Again:
+                    log.warning("reply to a client that no longer reads was dropped")
+        finally:
+            self.close()
+
+    def close(self) -> None:
+        """Close sockets, stop the authenticator, remove the private directory."""
+        if self.peer is not None:
+            self.peer.close()
+            self.peer = None
+        self.sock.close(0)
+        if self._auth is not None:
+            self._auth.stop()
+            self._auth = None
+        self.solver.close()
+        self.ctx.term()
+        if self._dir is not None:
+            for p in self._dir.iterdir():
+                p.unlink(missing_ok=True)
+            self._dir.rmdir()
+            self._dir = None
+
+    def _error(self, req_id: int, code: str, message: str) -> list:
+        return encode(m.ErrorReply(id=max(req_id, -1), code=code, message=message[: m.MAX_TEXT], step=self.committed))
+
+    def _handle(self, ident: bytes, body: list) -> list:
+        req_id = -1
+        op = "?"
+        try:
+            header, arrays = decode_header(body, self.max_bytes)
+            req_id = header["id"] if type(header.get("id")) is int and 0 <= header["id"] <= m.MAX_INDEX else -1
+            op = header.get("op")
+            model = m.REQUESTS.get(op) if isinstance(op, str) else None
+            if model is None:
+                raise _Fail("unknown_op", f"unknown op {str(op)[:40]!r}; valid ops: {', '.join(sorted(m.REQUESTS))}")
+            req = validate(model, header, req_id)
+            if req.op == "hello":
+                return self._op_hello(ident, req)
+            sess = self._session_of(ident, req)
+            key = None
+            if req.op in m.CACHED:
+                key = _request_digest(header, arrays)
+                if key == sess.cache_key and sess.cache_reply is not None:  # a retry: answer again, never twice
+                    return _with_id(sess.cache_reply, req.id)
+            reply = getattr(self, f"_op_{req.op}")(req, arrays, sess)
+            if key is not None:
+                sess.cache_key, sess.cache_reply = key, reply
+            return reply
+        except FrameError as err:
+            log.warning("bad request %s from %s: [%s] %s", op, ident.hex(), err.code, err)
+            return self._error(err.id if err.id >= 0 else req_id, err.code, str(err))
+        except _Fail as err:
+            log.warning("refused %s: [%s] %s", op, err.code, err)
+            return self._error(req_id, err.code, str(err))
+        except CallOrderError as err:
+            log.warning("refused %s: [call_order] %s", op, err)
+            return self._error(req_id, "call_order", str(err))
+        except PeerFailure as err:
+            log.warning("%s failed: [%s] %s", op, err.code, err)
+            return self._error(req_id, err.code, str(err))
+        except Exception as err:  # noqa: BLE001 - the numerics failed: the solver's own fault
+            log.exception("request %s failed in the solver", op)
+            return self._error(req_id, "solver_error", f"{type(err).__name__}: {err}")
+
+    def _session_of(self, ident: bytes, req) -> Session:
+        s = self.session
+        if s is not None and req.session == s.token:
+            if ident != s.identity:
+                raise _Fail("busy", "this session token belongs to another client: the solver is held by a session")
+            return s
+        obs = self.observers.get(req.session)
+        if obs is not None and obs.identity == ident:
+            if req.op in m.MUTATING:
+                raise _Fail("busy", f"{req.op!r} changes the solver's state: an observer session may only read (fields, energies, history)")
+            return obs
+        if s is None and not self.observers:
+            raise _Fail("not_ready", f"{req.op!r} before the handshake: send 'hello' first")
+        raise _Fail("busy" if s is not None else "not_ready", "unknown session token: the solver is held by another session" if s else "unknown session token: send 'hello' first")
+
+    # -- sessions -------------------------------------------------------------------------
+    def _op_hello(self, ident: bytes, req: m.HelloRequest) -> list:
+        if req.protocol_version != PROTOCOL_VERSION:
+            raise _Fail("version_mismatch", f"client speaks protocol version {req.protocol_version}, this solver speaks {PROTOCOL_VERSION}")
+        if req.observer:
+            if not self.allow_observers:
+                raise _Fail("busy", "this solver was not started to allow observers (pdfe serve --allow-observers)")
+            sess = Session(ident, secrets.token_hex(16), True, req.client)
+            self.observers[sess.token] = sess
+        elif self.session is not None and self.session.identity != ident:
+            raise _Fail("busy", f"the solver is held by a session of {self.session.client!r}; it accepts one controlling client at a time")
+        else:
+            if self.session is None:
+                self.session = Session(ident, secrets.token_hex(16), False, req.client)
+                log.info("session opened by %r", req.client)
+            sess = self.session
+        info = self.solver.describe()
+        hello = m.HelloReply(
+            id=req.id, protocol_version=PROTOCOL_VERSION, session=sess.token, observer=sess.observer,
+            info=info.model_dump(mode="json"), capabilities=self.caps,
+            limits=m.Limits(max_message_bytes=self.max_bytes, peer_timeout_max_s=m.PEER_TIMEOUT_MAX_S),
+            peer_public_key=self.peer_keys.public if self.peer_keys else "",
+        )
+        return encode(hello, {"x": info.x})
+
+    def _op_bye(self, req, arrays, sess: Session) -> list:
+        if sess.observer:
+            self.observers.pop(sess.token, None)
+        else:
+            self.session = None
+            log.info("session of %r ended", sess.client)
+        return encode(m.EmptyReply(id=req.id))
+
+    def _op_shutdown(self, req, arrays, sess: Session) -> list:
+        self._stop = True
+        return encode(m.EmptyReply(id=req.id))
+
+    # -- stepping -------------------------------------------------------------------------
+    def _expect(self, step: int, what: str) -> None:
+        want = self.committed + 1
+        if step != want:
+            raise _Fail("out_of_order_step", f"{what} for step {step}, but the last committed step is {want - 1}: expected step {want}")
+
+    def _check_inputs(self, arrays: dict[str, np.ndarray]) -> None:
+        info = self.info
+        for name, vals in arrays.items():
+            li = info.layers.get(name)
+            if li is None or li.role != "input":
+                raise _Fail("bad_layer", f"array {name!r} is not an input layer; input layers: {info.layer_names('input')}")
+            want = (len(li.nodes), info.dim)
+            if vals.shape != want:
+                raise _Fail("bad_shape", f"input layer {name!r} takes values of shape {list(want)}, got {list(vals.shape)}")
+            if not np.all(np.isfinite(vals)):
+                raise _Fail("non_finite", f"input layer {name!r}: values must be finite")
+
+    def _trial_pending(self) -> bool:
+        return bool(self.solver.trial_pending)
+
+    def _op_advance(self, req: m.AdvanceRequest, arrays, sess) -> list:
+        s, info = self.solver, self.info
+        for name in req.outputs:
+            if name not in info.layers:
+                raise _Fail("bad_layer", f"unknown output layer {name!r}; layers: {sorted(info.layers)}")
+        self._check_inputs(arrays)
+        if req.commit_step is not None:
+            if req.commit_step != self.committed + 1 or req.step != req.commit_step + 1:
+                raise _Fail("out_of_order_step", f"advance step {req.step} with commit_step {req.commit_step}, but the last committed step is {self.committed}")
+        else:
+            self._expect(req.step, "advance")
+        if req.commit_step is not None:
+            s.commit()
+        for name, vals in arrays.items():
+            s.set_interface(name, vals)
+        s.step()
+        out = {name: np.array(s.get_interface(name), dtype=F64) for name in req.outputs}
+        for name, vals in out.items():
+            if not np.all(np.isfinite(vals)):
+                s.rollback()
+                raise RuntimeError(f"non-finite displacements on layer {name!r} in the trial of step {req.step}: the step is unstable")
+        return encode(m.AdvanceReply(id=req.id, step=req.step), out)
+
+    def _op_commit(self, req: m.CommitRequest, arrays, sess) -> list:
+        self._expect(req.step, "commit")
+        self.solver.commit()
+        return self._step_reply(req.id)
+
+    def _step_reply(self, req_id: int) -> list:
+        n = self.committed
+        return encode(m.StepReply(id=req_id, step=n, t=float(n * self.info.dt)))
+
+    def _op_rollback(self, req: m.RollbackRequest, arrays, sess) -> list:
+        self._expect(req.step, "rollback")
+        self.solver.rollback()
+        return self._step_reply(req.id)
+
+    def _checkpointing(self) -> Checkpointing:
+        if not isinstance(self.solver, Checkpointing):
+            raise _Fail("unsupported", "this solver keeps no checkpoints (capability 'checkpoint' not offered)")
+        if self._trial_pending():
+            raise _Fail("call_order", "a trial is pending: commit or rollback it first")
+        return self.solver
+
+    def _op_checkpoint(self, req: m.CheckpointRequest, arrays, sess) -> list:
+        if req.step != self.committed:
+            raise _Fail("out_of_order_step", f"checkpoint of step {req.step}, but the last committed step is {self.committed}")
+        self._checkpointing().save_checkpoint()
+        self._checkpoint_step = self.committed
+        return self._step_reply(req.id)
+
+    def _op_restore(self, req: m.RestoreRequest, arrays, sess) -> list:
+        if self._checkpoint_step is None:
+            raise _Fail("call_order", "restore needs a checkpoint first")
+        if req.step != self._checkpoint_step:
+            raise _Fail("out_of_order_step", f"restore to step {req.step}, but the checkpoint holds step {self._checkpoint_step}")
+        if not isinstance(self.solver, Checkpointing):
+            raise _Fail("unsupported", "this solver keeps no checkpoints")
+        self.solver.restore_checkpoint()
+        return self._step_reply(req.id)
+
+    def _op_state_get(self, req: m.StateGetRequest, arrays, sess) -> list:
+        if req.step != self.committed:
+            raise _Fail("out_of_order_step", f"state_get of step {req.step}, but the last committed step is {self.committed}")
+        state = self._checkpointing().export_state()
+        n = self.committed
+        return encode(m.StateReply(id=req.id, step=n, t=float(n * self.info.dt)), state)
+
+    def _op_state_set(self, req: m.StateSetRequest, arrays, sess) -> list:
+        solver = self._checkpointing()
+        for name, a in arrays.items():
+            if not np.all(np.isfinite(a)):
+                raise _Fail("non_finite", f"state array {name!r} must be finite")
+        before = solver.export_state()
+        try:
+            solver.import_state({k: np.array(v) for k, v in arrays.items()})
+        except ValueError as err:
+            raise _Fail("bad_shape", str(err)) from None
+        if self.committed != req.step:
+            solver.import_state(before)
+            raise _Fail("out_of_order_step", f"state_set says step {req.step}, but the state belongs to step {self.committed}")
+        self._checkpoint_step = None
+        return self._step_reply(req.id)
+
+    # -- reading --------------------------------------------------------------------------
+    def _op_fields(self, req, arrays, sess) -> list:
+        return encode(m.FieldsReply(id=req.id, step=self.committed), self.solver.fields())
+
+    def _op_energies(self, req, arrays, sess) -> list:
+        return encode(m.EnergiesReply(id=req.id, step=self.committed, energies=self.solver.energies()))
+
+    def _op_history(self, req: m.HistoryRequest, arrays, sess) -> list:
+        h = self.solver.probe_history(req.first_row)
+        return encode(m.HistoryReply(id=req.id, step=self.committed), {k: np.asarray(v, dtype=F64) for k, v in h.items()})
+
+    # -- the direct data path (capability peer-explicit) --------------------------------------
+    def _need_explicit(self) -> None:
+        if not self.info.explicit_interface:
+            raise _Fail("unsupported", "peer-explicit needs output layers independent of input layers (an explicit solver)")
+
+    def _new_peer_socket(self) -> zmq.Socket:
+        if self.peer is not None:
+            raise _Fail("call_order", "the direct data path is already set up in this session")
+        sock = self.ctx.socket(zmq.PAIR)
+        sock.setsockopt(zmq.LINGER, 0)
+        sock.setsockopt(zmq.MAXMSGSIZE, self.max_bytes)
+        return sock
+
+    def _op_peer_bind(self, req: m.PeerBindRequest, arrays, sess) -> list:
+        self._need_explicit()
+        if self.peer_keys is not None and not req.local and len(req.peer_public_key) != 40:
+            raise _Fail("schema", "peer_bind over TCP needs peer_public_key: the connecting peer's CURVE key (40 Z85 characters)")
+        sock = self._new_peer_socket()
+        try:
+            if req.local:
+                sock.bind(f"ipc://{self._private_dir()}/peer.ipc")
+            else:
+                if self.peer_keys is not None:
+                    self._allow.allow(PEER_DOMAIN, req.peer_public_key)
+                    apply_server(sock, self.peer_keys, PEER_DOMAIN)
+                host = host_of(self.endpoint) or "127.0.0.1"
+                sock.bind(f"tcp://{host if ':' not in host else '[' + host + ']'}:*")
+        except (zmq.ZMQError, SecurityError) as err:
+            sock.close(0)
+            raise _Fail("schema", f"peer_bind: {err}") from None
+        self.peer = PeerLink(sock)
+        ep = sock.getsockopt_string(zmq.LAST_ENDPOINT)
+        return encode(m.PeerBindReply(id=req.id, endpoint=ep, public_key=self.peer_keys.public if (self.peer_keys and not req.local) else ""))
+
+    def _op_peer_connect(self, req: m.PeerConnectRequest, arrays, sess) -> list:
+        self._need_explicit()
+        ep = req.endpoint
+        tcp = _TCP.match(ep)
+        if not (tcp and 1 <= int(tcp.group(2)) <= 65535) and not (_IPC.match(ep) and ".." not in ep):
+            raise _Fail("schema", f"peer_connect endpoint {ep[:80]!r}: expected tcp://HOST:PORT or ipc:///ABSOLUTE/PATH from the peer's peer_bind")
+        if tcp and self.peer_keys is not None and len(req.public_key) != 40:
+            raise _Fail("schema", "peer_connect over TCP needs the peer's public_key (40 Z85 characters) from its peer_bind reply")
+        sock = self._new_peer_socket()
+        try:
+            if tcp and self.peer_keys is not None:
+                apply_client(sock, self.peer_keys, req.public_key)
+            sock.connect(ep)
+        except (zmq.ZMQError, SecurityError) as err:
+            sock.close(0)
+            raise _Fail("schema", f"peer_connect: {err}") from None
+        self.peer = PeerLink(sock)
+        return encode(m.EmptyReply(id=req.id))
+
+    def _op_peer_setup(self, req: m.PeerSetupRequest, arrays, sess) -> list:
+        self._need_explicit()
+        info = self.info
+        for name, role in ((req.send_layer, "output"), (req.recv_layer, "input")):
+            if name not in info.layers or info.layers[name].role != role:
+                raise _Fail("bad_layer", f"{name!r} is not an {role} layer; {role} layers: {info.layer_names(role)}")
+        if self.peer is None:
+            raise _Fail("call_order", "peer_setup needs peer_bind or peer_connect first")
+        n_peer, dim_peer = req.peer_shape
+        if dim_peer != info.dim or not 1 <= n_peer <= info.n_nodes + 65536:
+            raise _Fail("bad_shape", f"peer_shape {req.peer_shape}: the peer's layer must have 1..{info.n_nodes + 65536} nodes and dim {info.dim}")
+        w = arrays.get("weights")
+        n_in = len(info.layers[req.recv_layer].nodes)
+        if w is None or set(arrays) != {"weights"} or w.shape != (n_in, n_peer):
+            raise _Fail("bad_shape", f"peer_setup takes one array 'weights' of shape [{n_in}, {n_peer}], got {({k: list(v.shape) for k, v in arrays.items()})}")
+        if not np.all(np.isfinite(w)):
+            raise _Fail("non_finite", "peer_setup weights must be finite")
+        self._peer_cfg = (req.send_layer, req.recv_layer, np.array(w))
+        self.peer.configure((len(info.layers[req.send_layer].nodes), info.dim), (n_peer, info.dim), req.peer_timeout_s)
+        return encode(m.EmptyReply(id=req.id))
+
+    def _op_run(self, req: m.RunRequest, arrays, sess) -> list:
+        p = self.peer
+        if p is None or not p.ready:
+            raise _Fail("call_order", "run needs peer_bind or peer_connect and peer_setup first")
+        self._expect(req.step, "run")
+        if self._trial_pending():
+            raise _Fail("call_order", "a trial is pending: commit or rollback it before run")
+        send, recv, w = self._peer_cfg
+        t0 = time.perf_counter()
+        p.wait = 0.0
+        p.drive(exchange_steps(self.solver, send, recv, w, req.step, req.n_steps))
+        u = self.solver.fields()["u"]
+        if not np.all(np.isfinite(u)):
+            raise RuntimeError(f"non-finite displacements after step {self.committed}: the run is unstable")
+        seconds = time.perf_counter() - t0
+        n = self.committed
+        hist = {k: np.asarray(v, dtype=F64) for k, v in self.solver.probe_history(req.step).items()}
+        return encode(m.RunReply(id=req.id, step=n, t=float(n * self.info.dt), seconds=seconds, wait_seconds=p.wait), hist)
+
+
+def _request_digest(header: dict, arrays: dict[str, np.ndarray]) -> bytes:
+    """What identifies a retried request: every field but the id, and the array bytes."""
+    h = hashlib.blake2b(digest_size=16)
+    h.update(msgpack.packb(sorted((k, v) for k, v in header.items() if k != "id"), use_bin_type=True))
+    for a in arrays.values():
+        h.update(a.tobytes())
+    return h.digest()
+
+
+def _with_id(frames: list, req_id: int) -> list:
+    head = msgpack.unpackb(frames[0], raw=False)
+    head["id"] = req_id
+    return [msgpack.packb(head, use_bin_type=True), *frames[1:]]

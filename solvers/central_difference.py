@@ -1,0 +1,121 @@
+"""Explicit central differences (velocity Verlet) on a lumped-mass linear model.
+
+One step n -> n+1 (dt in s):
+
+    v_half  = v_n + dt/2 a_n
+    u_{n+1} = u_n + dt v_half          (prescribed dofs: their given value)
+    a_{n+1} = M^-1 (f_ext - K u_{n+1}) (zero on fixed and prescribed dofs)
+    v_{n+1} = v_half + dt/2 a_{n+1}     (prescribed dofs: (u_{n+1} - u_n) / dt; a drive: du/dt)
+
+Free-dof displacements at n+1 depend only on the state at n, so output layers made of free
+nodes do not depend on this step's input data (``explicit_interface = True``). The step is
+also offered in three phases (capability ``split-step``) so that the direct data path can
+overlap the exchange of interface data with the bulk of the force computation.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from pdfe.protocols.lifecycle import CallOrderError, SplitStep
+from pdfe.solvers.lumped import LumpedLinearSolver, matvec_add
+from pdfe.solvers.stability import check_time_step, critical_time_step
+
+
+class CentralDifferenceSolver(LumpedLinearSolver, SplitStep):
+    """A lumped-mass linear model integrated by central differences (see the module docstring).
+
+    Takes the parameters of :class:`~pdfe.solvers.lumped.LumpedLinearSolver`; ``dt`` is refused
+    when it exceeds the critical step of the free dofs (both numbers named).
+    """
+
+    def __init__(self, **kw):
+        super().__init__(**kw)
+        check_time_step(self.dt, self.dt_critical, f"{self.kind} solver {self.name!r}")
+        self._drive_idx = np.asarray(self.drive.dofs if self.drive is not None else (), dtype=np.int64)
+        # rows of K_B for each output layer: its next displacements can be computed from them
+        # alone as soon as the input data has arrived (see early_output)
+        self._k_b_rows = {}
+        for ln, li in self.layer_info.items():
+            if li.role == "output":
+                kb = sp.csr_matrix(self._k_b[self._layer_dofs[ln]])
+                kb.sort_indices()
+                self._k_b_rows[ln] = kb
+        self._phase = 0
+
+    def _critical_dt(self) -> float:
+        return critical_time_step(self.mass, self.stiffness, self.free)
+
+    def step(self) -> None:
+        self.predict()
+        self.interior()
+        self.correct()
+
+    #   predict()  -> output layers hold their t_{n+1} values (explicit: free dofs)
+    #   interior() -> K_A u_{n+1}, independent of this step's input data
+    #   correct()  -> input data applied, K_B u_in added, a_{n+1} and v_{n+1}
+    def predict(self) -> None:
+        """Trial displacements at t_{n+1} of all non-input dofs (m) from the committed state."""
+        c, tr, dt = self._c, self._tr, self.dt
+        np.multiply(c.a, 0.5 * dt, out=tr.v)
+        tr.v += c.v
+        np.multiply(tr.v, dt, out=tr.u)
+        tr.u += c.u
+        if self.drive is not None:
+            self._drive_value(self.t + dt)
+            tr.u[self._drive_idx] = self._presc_vals[: self._in_off]
+        self._phase = 1
+
+    def interior(self) -> None:
+        """Bulk of the internal force, K_A u_{n+1} (N); call after :meth:`predict`."""
+        self._interior_force(self._tr.u)
+        self._phase = 2
+
+    def correct(self) -> None:
+        """Apply the input-layer data, finish a_{n+1}, v_{n+1}; the trial step is complete."""
+        c, tr, dt = self._c, self._tr, self.dt
+        if self._phase != 2:
+            raise CallOrderError(f"{self.name}: correct() needs predict() and interior() first")
+        if self._in_idx.size:
+            tr.u[self._in_idx] = self._presc_vals[self._in_off :]
+        self._accel(tr, interior_done=True)
+        np.multiply(tr.a, 0.5 * dt, out=self._tmp)
+        tr.v += self._tmp
+        if self._presc_idx.size:
+            p = self._presc_idx
+            tr.v[p] = (tr.u[p] - c.u[p]) / dt
+            if self.drive is not None:
+                tr.v[self._drive_idx] = self.drive.du(self.t + dt)
+        self._phase = 0
+        self._trial = True
+
+    def trial_values(self, layer: str) -> np.ndarray:
+        """Trial displacements (m, ``[n_layer, dim]``) on ``layer`` after :meth:`predict` (a copy)."""
+        return self._layer_values(self._tr.u, layer)
+
+    def early_output(self, layer: str) -> np.ndarray:
+        """Displacements (m, ``[n_layer, dim]``) of output layer ``layer`` at t_{n+2}, from its own rows only.
+
+        Call after :meth:`interior` and :meth:`set_interface` of step n+1. The arithmetic is
+        that of correct(); commit(); predict() restricted to the layer's rows (same row sums in
+        the same order), so the result is bitwise what the next predict() gives: the direct data
+        path sends it before doing the bulk of the step, which shortens the critical path of
+        the exchange to a few rows.
+        """
+        rows = self._layer_dofs[layer]
+        dt = self.dt
+        hdt = 0.5 * dt
+        f = self._f[rows]
+        if self._in_idx.size:
+            matvec_add(self._k_b_rows[layer], np.ascontiguousarray(self._presc_vals[self._in_off :]), f)
+        if self.f_ext is not None:
+            np.subtract(f, self.f_ext[rows], out=f)
+        a = f * self._neg_inv_m[rows]
+        v = self._tr.v[rows] + a * hdt  # v_{n+1}
+        vh = a * hdt + v  # v_{n+3/2}
+        return (vh * dt + self._tr.u[rows]).reshape(-1, self.dim)  # u_{n+2}
+
+    def restore_checkpoint(self) -> None:
+        super().restore_checkpoint()
+        self._phase = 0
