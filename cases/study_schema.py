@@ -37,7 +37,6 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from pdfe.cases.errors import CaseError, format_validation_error, read_toml
 
 STUDIES_DIR = Path(__file__).resolve().parent / "studies"
-METHODS = ("fe", "pd", "schwarz", "arlequin", "splice")
 
 
 class _Strict(BaseModel):
@@ -121,6 +120,9 @@ def load_study(name_or_path: str | Path) -> Study:
 
 
 def _check_structure(study: Study, path: Path) -> None:
+    from pdfe.protocols.registry import methods  # the one registry of methods
+
+    METHODS = methods()
     where = f"study {study.name} ({path})"
     if study.kind == "runs" and study.base is None:
         raise CaseError(f"{where}: [base] is required for kind = 'runs'")

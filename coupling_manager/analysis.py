@@ -10,19 +10,19 @@ from __future__ import annotations
 
 import numpy as np
 
-from pdfe.solvers.linear_explicit import LinearExplicitSolver
+from pdfe.solvers.lumped import LumpedLinearSolver
 
 
 def effective_operator(
-    fe: LinearExplicitSolver, pd: LinearExplicitSolver, w_fe: np.ndarray, w_pd: np.ndarray,
+    fe: LumpedLinearSolver, pd: LumpedLinearSolver, w_fe: np.ndarray, w_pd: np.ndarray,
     fe_in: str, fe_out: str, pd_in: str, pd_out: str,
 ) -> np.ndarray:
-    """Dense A_eff (1/s^2) on [FE free nodes, PD free nodes]."""
+    """Dense A_eff (1/s^2) on [FE free dofs, PD free dofs] of two bar subdomains (one dof per node)."""
     F, P = np.flatnonzero(fe.free), np.flatnonzero(pd.free)
     nF, nP = F.size, P.size
-    pos_f = -np.ones(fe.x.size, dtype=int)
+    pos_f = -np.ones(fe.mass.size, dtype=int)
     pos_f[F] = np.arange(nF)
-    pos_p = -np.ones(pd.x.size, dtype=int)
+    pos_p = -np.ones(pd.mass.size, dtype=int)
     pos_p[P] = nF + np.arange(nP)
     n = nF + nP
 

@@ -19,7 +19,7 @@ from pdfe.coupling_manager.endpoints import Endpoint, InprocEndpoint
 from pdfe.coupling_manager.launch import Launched, start_solver, wait_ready
 from pdfe.coupling_manager.metrics import result_from
 from pdfe.coupling_manager.recording import LogCapture
-from pdfe.coupling_manager.results import Result, prepare_output_dir, write_result_dir
+from pdfe.coupling_manager.results import Result, check_output_dir, prepare_output_dir, write_result_dir
 from pdfe.coupling_manager.runner import RunOutcome, run_solver
 from pdfe.coupling_manager.schwarz import Schwarz
 from pdfe.protocols.client import ZmqEndpoint
@@ -73,7 +73,7 @@ def run(
     method = check_method(method or DEFAULT_METHOD)
     if transport not in ("zmq", "inproc"):
         raise ValueError(f"transport {transport!r} is not valid; valid: 'zmq', 'inproc'")
-    out_dir = prepare_output_dir(Path(out), overwrite) if out is not None else None
+    out_dir = check_output_dir(Path(out), overwrite) if out is not None else None
     t0 = time.perf_counter()
     with LogCapture() as cap:
         _log_case(case, method)
@@ -90,7 +90,7 @@ def run(
         log.info("done in %.3f s: %s", result.metrics["wall_seconds"], {k: v for k, v in result.metrics.items() if isinstance(v, (int, float))})
     result.log = cap.text
     if out_dir is not None:
-        write_result_dir(out_dir, case, result.arrays, result.metrics, result.log, result.files)
+        write_result_dir(prepare_output_dir(out_dir, overwrite), case, result.arrays, result.metrics, result.log, result.files)
     if result.status != "ok":
         where = f"; results up to the last committed step are in {out_dir}" if out_dir is not None else ""
         raise RunFailed(f"{result.metrics.get('error')}{where}", result)

@@ -62,6 +62,16 @@ class Result:
     def __contains__(self, name: str) -> bool:
         return name in self.arrays
 
+    def __iter__(self):
+        return iter(self.arrays)
+
+    def keys(self):
+        """Names of the result arrays."""
+        return self.arrays.keys()
+
+    def get(self, name: str, default=None):
+        return self.arrays.get(name, default)
+
     @property
     def status(self) -> str:
         """'ok', 'failed' or 'interrupted'."""
@@ -87,32 +97,39 @@ class OutputDirError(ValueError):
     """The output directory cannot take this run's results (a file, not writable, or an earlier run)."""
 
 
-def prepare_output_dir(out: Path, overwrite: bool = False, clear: bool = True) -> Path:
-    """Check (before any computing) that ``out`` can become this run's result directory.
+def check_output_dir(out: Path, overwrite: bool = False) -> Path:
+    """Check, before any computing and without writing, that ``out`` can become this run's result directory.
 
     ``out`` must not be a file; if it exists and holds anything, it must be an earlier result
-    directory (it has a ``case.toml`` or ``metrics.json``) and ``overwrite`` must be given; with
-    ``clear`` the earlier run's files are removed then. The directory is created and must be
-    writable. Raises :class:`OutputDirError` naming the path and what to do.
+    directory (it has a ``case.toml`` or ``metrics.json``) and ``overwrite`` must be given; it (or,
+    when it does not exist yet, its nearest existing parent) must be writable. Raises
+    :class:`OutputDirError` naming the path and what to do.
     """
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise OutputDirError(f"--out {str(out)!r} is a file, not a directory: give a directory for the results")
     if out.is_dir() and any(out.iterdir()):
-        earlier = (out / "case.toml").is_file() or (out / "metrics.json").is_file()
-        if not earlier:
+        if not ((out / "case.toml").is_file() or (out / "metrics.json").is_file()):
             raise OutputDirError(f"--out {str(out)!r} is a non-empty directory that holds no earlier pdfe result: give an empty or new directory")
         if not overwrite:
             raise OutputDirError(f"--out {str(out)!r} holds the result of an earlier run: give another directory, or --overwrite to replace it")
-        if clear:
-            clear_result_dir(out)
+    probe = out
+    while not probe.exists():
+        probe = probe.parent
+    if not probe.is_dir() or not os.access(probe, os.W_OK | os.X_OK):
+        raise OutputDirError(f"--out {str(out)!r}: {str(probe)!r} is not a writable directory")
+    return out
+
+
+def prepare_output_dir(out: Path, overwrite: bool = False) -> Path:
+    """:func:`check_output_dir`, then remove an earlier run's files (with ``overwrite``) and create ``out``."""
+    out = check_output_dir(out, overwrite)
+    if out.is_dir() and overwrite:
+        clear_result_dir(out)
     try:
         out.mkdir(parents=True, exist_ok=True)
-        probe = out / ".pdfe-write-test"
-        probe.write_bytes(b"")
-        probe.unlink()
     except OSError as err:
-        raise OutputDirError(f"--out {str(out)!r} is not writable: {err.strerror or err}") from None
+        raise OutputDirError(f"--out {str(out)!r} cannot be created: {err.strerror or err}") from None
     return out
 
 

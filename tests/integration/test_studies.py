@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 
 from pdfe.cases.loader import CaseError
-from pdfe.coupling_manager import study as S
+from pdfe.reproduction import study as S
 from pdfe.cli import main
 from pdfe.coupling_manager.results import read_result
 

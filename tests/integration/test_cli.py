@@ -3,6 +3,7 @@
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -60,9 +61,15 @@ def test_unknown_case_and_method_are_refused(tmp_path, capsys):
         main(["run", "free_vibration", "--method", "magic"])
 
 
-def test_console_script_is_installed():
-    out = subprocess.run([sys.executable, "-m", "cli", "run", "--help"], capture_output=True, text=True)
-    assert out.returncode == 0 and "--method" in out.stdout
+def test_installed_console_script_runs_a_case(tmp_path):
+    """The `pdfe` executable that `pip install` put beside this Python runs a case end to end."""
+    exe = Path(sys.executable).parent / "pdfe"
+    assert exe.is_file(), f"no console script at {exe}: is the project installed (pip install -e .)?"
+    out = subprocess.run([str(exe), "run", "free_vibration", "--method", "fe", "--out", str(tmp_path / "r"), *SHORT],
+                         capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert "free_vibration / fe: results in" in out.stdout
+    assert read_result(tmp_path / "r").metrics["status"] == "ok"
 
 
 def test_case_toml_of_an_older_version_still_loads(tmp_path):

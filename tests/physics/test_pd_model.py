@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from pdfe.solvers import dispersion as D
-from pdfe.solvers.linear_explicit import LinearExplicitSolver
+from pdfe.solvers.central_difference import CentralDifferenceSolver
 from pdfe.solvers.pd_bar import find_bonds, long_wave_modulus, pd_bar_matrices
 
 E, RHO, A = 1e9, 7800.0, 1e-6
@@ -57,7 +57,7 @@ def test_simulated_phase_velocity_matches_discrete_relation_and_eq27(waves_per_r
     dt = 2.0e-7
     w_time = D.central_difference_omega(w_space, dt)
     u0, v0 = np.cos(kw * x), w_time * np.sin(kw * x)  # u = cos(k x - w t)
-    s = LinearExplicitSolver(kind="pd", name="ring", x=x, mass=m, stiffness=k, dt=dt, u0=u0, v0=v0)
+    s = CentralDifferenceSolver(kind="pd", name="ring", x=x, mass=m, stiffness=k, dt=dt, u0=u0, v0=v0)
     steps = 4000
     for _ in range(steps):
         s.step()

@@ -11,9 +11,9 @@ import pytest
 import scipy.sparse.linalg as spla
 
 from pdfe.cases import load_case
-from pdfe.coupling_manager.runner import run_case
+from pdfe.coupling_manager.api import run
 from pdfe.solvers.arlequin import alpha, alpha_moments, assemble, build_arlequin, critical_dt, free_mask, largest_stable_kappa
-from pdfe.solvers.linear_explicit import LinearExplicitSolver
+from pdfe.solvers.central_difference import CentralDifferenceSolver
 from pdfe.solvers.stability import UnstableTimeStepError
 
 GRIDS = {  # (fe.dx, pd.dx) on the 1 m bar of case 1: equal, integer ratio 5, non-integer ratio 3.3
@@ -125,7 +125,7 @@ def test_free_free_blend_conserves_momentum_and_energy(grid):
     rng = np.random.default_rng(1)
     n = m.mass.size
     dt = 0.5 * critical_dt(m, np.ones(n, dtype=bool))
-    s = LinearExplicitSolver(kind="arlequin", name="ff", x=m.x, mass=m.mass, stiffness=m.stiffness, dt=dt,
+    s = CentralDifferenceSolver(kind="arlequin", name="ff", x=m.x, mass=m.mass, stiffness=m.stiffness, dt=dt,
                              u0=1e-4 * rng.standard_normal(n), v0=1e-2 * rng.standard_normal(n) + 0.3,
                              subdomains={"fe": ("fe", m.fe_dofs), "pd": ("pd", m.pd_dofs)})
     p0 = np.dot(m.mass, s.fields()["v"])
@@ -146,7 +146,7 @@ def test_free_free_blend_conserves_momentum_and_energy(grid):
 
 def test_case1_energy_bounded_and_tip_error(tmp_path):
     case = _case1("time.t_end=6e-3", "time.snapshot_times=[5e-3]", "metrics.tip_windows=[5e-3, 5.6e-3]")
-    met = run_case(case, "arlequin", tmp_path / "r1", None)
+    met = run(case, "arlequin", out=tmp_path / "r1").metrics
     assert met["status"] == "ok"
     on_disk = json.loads((tmp_path / "r1" / "metrics.json").read_text())
     assert on_disk["tip_error"] == pytest.approx(met["tip_error"])
@@ -158,7 +158,7 @@ def test_case1_energy_bounded_and_tip_error(tmp_path):
 
 def test_case2_reflected_amplitude_through_runner(tmp_path):
     case = load_case("wave_propagation")
-    met = run_case(case, "arlequin", tmp_path / "r2", None)
+    met = run(case, "arlequin", out=tmp_path / "r2").metrics
     assert met["status"] == "ok"
     assert met["metric_time"] == pytest.approx(1.2e-3)
     assert met["reflected_amplitude_R"] < 1.2e-6  # measured 8.4e-7 m = 0.84 % (paper: 3.9e-9 m)
@@ -167,11 +167,12 @@ def test_case2_reflected_amplitude_through_runner(tmp_path):
 
 
 def _R(*ov):
-    from pdfe.coupling_manager.runner import compute_metrics, run_monolithic
+    from pdfe.coupling_manager.metrics import compute_metrics
+    from pdfe.coupling_manager.runner import run_monolithic
 
     case = load_case("wave_propagation", ["time.t_end=1.2e-3", *ov])
     s = build_arlequin(case)
-    return compute_metrics(case, "arlequin", run_monolithic(case, s), s.coupling_zone)["reflected_amplitude_R"]
+    return compute_metrics(case, "arlequin", run_monolithic(case, s), s.describe().coupling_zone)["reflected_amplitude_R"]
 
 
 def test_R_with_kappa_falls_then_saturates():
@@ -232,15 +233,15 @@ def test_geometry_and_subdomains():
     case = load_case("wave_propagation")
     s = build_arlequin(case)
     info = s.describe()
-    m = s.arlequin
-    x_lo, x_hi = s.coupling_zone
+    m = assemble(case)
+    x_lo, x_hi = info.coupling_zone
     h = case.fe_dx
     assert x_hi - x_lo == pytest.approx(3 * h) and abs(0.5 * (x_lo + x_hi) - 4.75) <= 0.5 * h
-    xf, xp = np.asarray(info.x)[info.subdomains["fe"].nodes], np.asarray(info.x)[info.subdomains["pd"].nodes]
+    xf, xp = info.x[info.subdomains["fe"].nodes, 0], info.x[info.subdomains["pd"].nodes, 0]
     assert xf[0] == 0 and xf[-1] == pytest.approx(x_hi) and np.all(np.diff(xf) > 0)
     assert xp[-1] == pytest.approx(5.0) and xp[0] > x_lo - case.pd_dx and np.all(np.diff(xp) > 0)
     assert info.kind == "arlequin" and s.probes.tolist() == [info.subdomains["pd"].nodes[-1]]
-    assert s.drive.node == info.subdomains["pd"].nodes[-1] and s.fixed.tolist() == [info.subdomains["fe"].nodes[0]]
+    assert s.drive.dofs == (info.subdomains["pd"].nodes[-1],) and s.fixed.tolist() == [info.subdomains["fe"].nodes[0]]
     assert np.all(m.x_pd[m.coupled] <= x_hi + 1e-12)
 
 

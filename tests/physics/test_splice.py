@@ -16,9 +16,10 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from pdfe.cases.loader import load_case
-from pdfe.coupling_manager.runner import RunOptions, run_case
+from pdfe.coupling_manager.api import run
 from pdfe.solvers.pd_bar import long_wave_modulus
-from pdfe.solvers.splice import build_splice, reflection_estimate, splice_matrices, top_eigenvalues
+from pdfe.solvers.dispersion import reflection_estimate
+from pdfe.solvers.splice import build_splice, splice_matrices, top_eigenvalues
 from pdfe.solvers.stability import UnstableTimeStepError
 
 # (FE dx, PD dx) on a 0.1 m bar, x_I = 0.0475 m: equal, integer ratio 5, the case-2 ratio 3.3
@@ -113,7 +114,7 @@ def test_equal_spacing_pd_rows_are_the_pd_reference_rows():
     assert lay.h_c == pytest.approx(case.pd_dx) and lay.x_b == pytest.approx(lay.x_fe[-1] + 0.5 * case.pd_dx)
     ref = build_pd(case)
     # map splice nodes to reference nodes by position
-    idx = np.searchsorted(ref.x, lay.x - 1e-12)
+    idx = np.searchsorted(ref.x[:, 0], lay.x - 1e-12)
     n_fe = lay.n_fe
     rows = np.arange(n_fe, n_fe + 10)  # the PD nodes at and after the interface
     Ks = K.tocsr()[rows].toarray()
@@ -214,7 +215,7 @@ def test_stability_fast_energy_bounded():
 # -- SPEC metrics through the runner -----------------------------------------------------------
 def _run(tmp_path, name, overrides, method="splice"):
     case = load_case(name, overrides)
-    run_case(case, method, tmp_path / "out", RunOptions(quiet=True))
+    run(case, method, out=tmp_path / "out").metrics
     return case, json.loads((tmp_path / "out" / "metrics.json").read_text())
 
 

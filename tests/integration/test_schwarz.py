@@ -8,9 +8,8 @@ import pytest
 
 from pdfe.cases import load_case
 from pdfe.coupling_manager.analysis import effective_operator, growth_rate
-from pdfe.coupling_manager.endpoints import InprocEndpoint
-from pdfe.coupling_manager.runner import RunOptions, run_case
-from pdfe.coupling_manager.schwarz import SchwarzCoupling
+from pdfe.coupling_manager.api import run
+from pdfe.coupling_manager.schwarz import Schwarz
 from pdfe.coupling_manager.results import read_result, read_metrics
 from pdfe.solvers.factory import build_fe, build_pd
 
@@ -25,8 +24,8 @@ def _same(a: dict, b: dict, keys=("tip_u", "snap_fe", "snap_pd", "energy")):
 
 def test_zeromq_run_equals_inproc_run_bit_for_bit(tmp_path):
     case = load_case("free_vibration", SHORT)
-    m_zmq = run_case(case, "schwarz", tmp_path / "zmq", RunOptions(quiet=True))
-    m_in = run_case(case, "schwarz", tmp_path / "inproc", RunOptions(quiet=True, transport="inproc"))
+    m_zmq = run(case, "schwarz", out=tmp_path / "zmq").metrics
+    m_in = run(case, "schwarz", out=tmp_path / "inproc", transport="inproc").metrics
     assert m_zmq["transport"] == "zmq" and m_in["transport"] == "inproc"
     assert m_zmq["schwarz_mode"] == m_in["schwarz_mode"] == "peer"
     _same(read_result(tmp_path / "zmq"), read_result(tmp_path / "inproc"))
@@ -38,16 +37,19 @@ def test_relayed_iterations_over_zeromq_equal_the_direct_path(tmp_path):
     # interface at 0.9 m: the released end's wave crosses it after 0.28 ms
     case = load_case("free_vibration", ["time.t_end=6e-4", "time.snapshot_times=[6e-4]", "metrics.tip_windows=[]",
                                         "coupling.x_interface=0.9", "schwarz.eps=0"])
-    run_case(case, "schwarz", tmp_path / "peer", RunOptions(quiet=True, transport="inproc"))
-    m = run_case(case, "schwarz", tmp_path / "relay", RunOptions(quiet=True, extra={"schwarz_mode": "relay"}))
+    run(case, "schwarz", out=tmp_path / "peer", transport="inproc").metrics
+    m = run(case, "schwarz", out=tmp_path / "relay", mode="relay").metrics
     assert m["schwarz_mode"] == "relay" and m["iterations_max"] == 2
     _same(read_result(tmp_path / "peer"), read_result(tmp_path / "relay"))
     log = (tmp_path / "relay" / "iterations.log").read_text().splitlines()
     rows = [line.split() for line in log if line.strip() and not line.startswith("#") and not line.lstrip().startswith("TimeStep")]
     assert len(rows) == case.n_steps
     assert all(float(r[2]) == 0.0 for r in rows)  # converged residual of every step
-    jac = run_case(case, "schwarz", tmp_path / "jacobi", RunOptions(quiet=True, transport="inproc", extra={"schwarz_mode": "relay"}))
-    assert jac["iterations_max"] == 2
+    jacobi = load_case("free_vibration", ["time.t_end=6e-4", "time.snapshot_times=[6e-4]", "metrics.tip_windows=[]",
+                                          "coupling.x_interface=0.9", "schwarz.eps=0", "schwarz.variant='jacobi'"])
+    jac = run(jacobi, "schwarz", out=tmp_path / "jacobi", transport="inproc", mode="relay").metrics
+    assert jac["schwarz_variant"] == "jacobi" and jac["iterations_max"] == 2
+    _same(read_result(tmp_path / "peer"), read_result(tmp_path / "jacobi"))  # Jacobi sweeps reach the same fixed point
 
 
 @pytest.fixture(scope="module")
@@ -57,7 +59,7 @@ def five_cases(tmp_path_factory):
     base = tmp_path_factory.mktemp("cases")
     for c in range(1, 6):
         case = load_case("free_vibration", ["time.t_end=6e-3", "time.snapshot_times=[6e-3]", f"schwarz.config_case={c}"])
-        out[c] = (run_case(case, "schwarz", base / f"c{c}", RunOptions(quiet=True, transport="inproc")), read_result(base / f"c{c}"))
+        out[c] = (run(case, "schwarz", out=base / f"c{c}", transport="inproc").metrics, read_result(base / f"c{c}"))
     return out
 
 
@@ -76,9 +78,7 @@ def test_cases_1_and_2_are_non_physical_and_3_to_5_follow_pd(five_cases):
 
 def _coupling(case):
     fe, pd = build_fe(case, "schwarz"), build_pd(case, "schwarz")
-    import logging
-
-    return SchwarzCoupling(case, InprocEndpoint(fe, "fe"), InprocEndpoint(pd, "pd"), fe.describe(), pd.describe(), logging.getLogger("t")), fe, pd
+    return Schwarz(fe, pd, case).ifc, fe, pd
 
 
 @pytest.mark.parametrize("mode,unstable", [("free", True), ("owned", False)])
@@ -102,7 +102,7 @@ def _energy_growth(tmp_path, mode, t_end):
         ["fe.dx=1e-3", "pd.dx=1e-3", "time.dt=1e-6", f"time.t_end={t_end}", "time.snapshot_times=[]",
          "metrics.tip_windows=[]", "schwarz.overlap=0.01", f"schwarz.overlap_mode='{mode}'"],
     )
-    run_case(case, "schwarz", tmp_path / mode, RunOptions(quiet=True, transport="inproc"))
+    run(case, "schwarz", out=tmp_path / mode, transport="inproc").metrics
     e = read_result(tmp_path / mode)["energy"]
     return float(np.max(np.abs(e)) / e[0]), read_metrics(tmp_path / mode)
 
@@ -123,7 +123,7 @@ def test_implicit_fe_converges_within_eps_and_aitken_beats_constant_relaxation(t
     runs = {}
     for name, extra in (("const", ["schwarz.omega=0.5"]), ("aitken", ["schwarz.omega=0.5", "schwarz.relaxation='aitken'"])):
         case = load_case("free_vibration", base + extra)
-        runs[name] = run_case(case, "schwarz", tmp_path / name, RunOptions(quiet=True, transport="inproc"))
+        runs[name] = run(case, "schwarz", out=tmp_path / name, transport="inproc").metrics
         rows = [r.split() for r in (tmp_path / name / "iterations.log").read_text().splitlines() if r.strip() and r.split()[0].isdigit()]
         assert max(float(r[2]) for r in rows) <= 1e-13  # every step converged within eps
         assert runs[name]["tip_error"] < 0.005
@@ -134,16 +134,21 @@ def test_implicit_fe_converges_within_eps_and_aitken_beats_constant_relaxation(t
 
 def test_case2_wave_crosses_the_interface(tmp_path):
     case = load_case("wave_propagation")
-    m = run_case(case, "schwarz", tmp_path / "w", RunOptions(quiet=True, transport="inproc"))
+    m = run(case, "schwarz", out=tmp_path / "w", transport="inproc").metrics
     assert m["status"] == "ok"
     # the reflection from the FE|PD interface, measured in PD right of the coupling zone
-    assert m["reflected_amplitude_R"] < 0.05 * 1e-4
-    assert np.isfinite(m["transmitted_error"])
+    assert m["reflected_amplitude_R"] < 0.05 * 1e-4  # measured 1.32e-6 m
+    # the transmitted wave left of the zone against the FE reference: mostly the two models'
+    # different dispersion over the 0.25 m the wave ran in PD (measured 3.15e-5 m), the same as
+    # through the other sharp junction, Splice (3.07e-5 m)
+    splice = run(case, "splice").metrics
+    assert m["transmitted_error"] < 4e-5
+    assert m["transmitted_error"] == pytest.approx(splice["transmitted_error"], rel=0.05)
 
 
 def test_no_launched_process_outlives_the_run(tmp_path):
     case = load_case("free_vibration", ["time.t_end=3e-4", "time.snapshot_times=[]"])
-    run_case(case, "schwarz", tmp_path / "r", RunOptions(quiet=True))
+    run(case, "schwarz", out=tmp_path / "r").metrics
     me = str(os.getpid())
     left = []
     for pid in os.listdir("/proc"):
@@ -166,7 +171,7 @@ def test_wave_case_configurations_1_2_reflect_and_3_to_5_coincide(tmp_path):
     r = {}
     for c in range(1, 6):
         case = load_case("wave_propagation", [f"schwarz.config_case={c}"])
-        r[c] = run_case(case, "schwarz", tmp_path / f"c{c}", RunOptions(quiet=True, transport="inproc"))["reflected_amplitude_R"]
+        r[c] = run(case, "schwarz", out=tmp_path / f"c{c}", transport="inproc").metrics["reflected_amplitude_R"]
     assert r[1] == r[2] and r[3] == r[4]
     assert r[5] == pytest.approx(r[3], rel=1e-9)
     assert r[1] > 10 * r[3]
@@ -183,7 +188,7 @@ def test_both_implicit_with_100x_larger_steps_iterates_and_aitken_accelerates(tm
     runs = {}
     for name, extra in (("const", []), ("aitken", ["schwarz.relaxation='aitken'"])):
         case = load_case("free_vibration", base + extra)
-        runs[name] = run_case(case, "schwarz", tmp_path / name, RunOptions(quiet=True, transport="inproc"))
+        runs[name] = run(case, "schwarz", out=tmp_path / name, transport="inproc").metrics
         rows = [r.split() for r in (tmp_path / name / "iterations.log").read_text().splitlines() if r.strip() and r.split()[0].isdigit()]
         assert max(float(r[2]) for r in rows) <= case.schwarz.eps
     assert runs["const"]["iterations_mean"] > 5
@@ -198,8 +203,8 @@ def test_subcycled_fe_windows_over_zeromq_equal_inproc_and_follow_pd(tmp_path):
     base = ["time.t_end=4e-4", "time.snapshot_times=[2e-4, 4e-4]", "metrics.tip_windows=[]", "coupling.x_interface=0.9",
             "schwarz.fe_integrator='newmark'", "schwarz.fe_substeps=10", "schwarz.eps=0"]
     case = load_case("free_vibration", base)
-    mz = run_case(case, "schwarz", tmp_path / "zmq", RunOptions(quiet=True))
-    mi = run_case(case, "schwarz", tmp_path / "in", RunOptions(quiet=True, transport="inproc"))
+    mz = run(case, "schwarz", out=tmp_path / "zmq").metrics
+    mi = run(case, "schwarz", out=tmp_path / "in", transport="inproc").metrics
     assert mz["schwarz_mode"] == mi["schwarz_mode"] == "window"
     _same(read_result(tmp_path / "zmq"), read_result(tmp_path / "in"))
     assert mi["iterations_mean"] > 2  # real iterations per window
@@ -207,7 +212,7 @@ def test_subcycled_fe_windows_over_zeromq_equal_inproc_and_follow_pd(tmp_path):
     runs = {}
     for name, extra in (("const", ["schwarz.omega=0.5"]), ("aitken", ["schwarz.omega=0.5", "schwarz.relaxation='aitken'"])):
         c = load_case("free_vibration", [*base[:-1], "schwarz.eps=1e-13", *extra])
-        runs[name] = run_case(c, "schwarz", tmp_path / name, RunOptions(quiet=True, transport="inproc"))
+        runs[name] = run(c, "schwarz", out=tmp_path / name, transport="inproc").metrics
     assert runs["aitken"]["iterations_mean"] < 0.5 * runs["const"]["iterations_mean"]
 
 
@@ -216,9 +221,8 @@ def test_relative_convergence_measure(tmp_path):
     the absolute measure's."""
     base = ["time.t_end=1e-3", "time.snapshot_times=[1e-3]", "metrics.tip_windows=[]", "coupling.x_interface=0.9",
             "schwarz.fe_integrator='newmark'"]
-    rel = run_case(load_case("free_vibration", base + ["schwarz.convergence='relative'", "schwarz.eps=1e-10"]),
-                   "schwarz", tmp_path / "rel", RunOptions(quiet=True, transport="inproc"))
-    ab = run_case(load_case("free_vibration", base), "schwarz", tmp_path / "abs", RunOptions(quiet=True, transport="inproc"))
+    rel = run(load_case("free_vibration", base + ["schwarz.convergence='relative'", "schwarz.eps=1e-10"]), "schwarz", out=tmp_path / "rel", transport="inproc").metrics
+    ab = run(load_case("free_vibration", base), "schwarz", out=tmp_path / "abs", transport="inproc").metrics
     rows = [r.split() for r in (tmp_path / "rel" / "iterations.log").read_text().splitlines() if r.strip() and r.split()[0].isdigit()]
     assert max(float(r[2]) for r in rows) <= 1e-10
     assert "relative" in (tmp_path / "rel" / "iterations.log").read_text().splitlines()[0]

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from pdfe.cases import load_case
-from pdfe.coupling_manager.metrics import energy_drift, triangle_wave_tip
-from pdfe.coupling_manager.runner import reference_result, travelling_wave
+from pdfe.coupling_manager.metrics import energy_drift
+from pdfe.coupling_manager.references import triangle_wave_tip
+from pdfe.coupling_manager.references import reference_result, travelling_wave
 from pdfe.solvers import dispersion as D
 from pdfe.solvers.factory import build_fe, build_pd, end_drive
 
@@ -78,8 +79,9 @@ def test_pd_case2_matches_its_discrete_dispersion(case2):
     """PD at 79.5e3 rad/s: the field left of x_a = L - 12 dx is the left-going wave of the
     discrete PD relation driven by the simulated history at x_a (past the end's surface layer)."""
     s = build_pd(case2)
+    x = s.x[:, 0]
     E, rho, dx, dt = case2.material.E, case2.material.rho, case2.pd_dx, case2.time.dt
-    ia = s.x.size - 1 - 12
+    ia = x.size - 1 - 12
     hist = np.empty(case2.n_steps + 1)
     hist[0] = s.u[ia]
     steps = {round(ts / dt): None for ts in case2.time.snapshot_times}
@@ -93,9 +95,9 @@ def test_pd_case2_matches_its_discrete_dispersion(case2):
     c0 = math.sqrt(E / rho)
     for n, u in steps.items():
         ts = n * dt
-        sel = (s.x < s.x[ia]) & (s.x > case2.geometry.L - 1.3 * c0 * ts - 0.01)
+        sel = (x < x[ia]) & (x > case2.geometry.L - 1.3 * c0 * ts - 0.01)
         ref = D.boundary_driven_wave(
-            s.x[sel], ts, lambda t: np.interp(t, tn, hist), s.x[ia], dt,
+            x[sel], ts, lambda t: np.interp(t, tn, hist), x[ia], dt,
             lambda q: D.pd_omega_discrete(q, dx, case2.delta, E, rho), math.pi / dx, t_taper=1e-4,
         )
         assert np.max(np.abs(u[sel] - ref)) < 2e-4 * AMPLITUDE  # measured 6.6e-9 m
