@@ -11,9 +11,11 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from pdfe.cases import budget
+
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, allow_inf_nan=False)
 
 
 class Material(_Strict):
@@ -94,6 +96,8 @@ class CouplingCfg(_Strict):
 
 
 GammaSpec = Literal["dx", "delta", "2delta"] | float
+#: the paper's Schwarz configurations: case -> (Gamma_1, Gamma_2)
+CONFIG_CASES = {1: ("dx", "dx"), 2: ("dx", "delta"), 3: ("delta", "dx"), 4: ("delta", "delta"), 5: ("2delta", "2delta")}
 
 
 class SchwarzCfg(_Strict):
@@ -128,11 +132,17 @@ class SchwarzCfg(_Strict):
 
     @model_validator(mode="after")
     def _case_sets_gammas(self) -> SchwarzCfg:
-        table = {1: ("dx", "dx"), 2: ("dx", "delta"), 3: ("delta", "dx"), 4: ("delta", "delta"), 5: ("2delta", "2delta")}
+        """config_case 1-5 sets gamma1 / gamma2 (paper's table); a gamma given explicitly must agree."""
         if self.config_case:
-            g1, g2 = table[self.config_case]
-            object.__setattr__(self, "gamma1", g1)
-            object.__setattr__(self, "gamma2", g2)
+            want = dict(zip(("gamma1", "gamma2"), CONFIG_CASES[self.config_case]))
+            for name, value in want.items():
+                given = getattr(self, name)
+                if name in self.model_fields_set and given != value:
+                    raise ValueError(
+                        f"schwarz.{name} = {given!r} conflicts with schwarz.config_case = {self.config_case}, which sets "
+                        f"{name} = {value!r}: set schwarz.config_case = 0 to give gamma1 and gamma2 yourself"
+                    )
+                object.__setattr__(self, name, value)
         return self
 
 
@@ -192,6 +202,9 @@ class Case(_Strict):
                 raise ValueError(f"{sec}.dx = {dx} m is too coarse for L = {L} m (need at least 2 cells)")
         if self.time.dt > self.time.t_end:
             raise ValueError(f"time.dt = {self.time.dt} s is larger than time.t_end = {self.time.t_end} s")
+        if self.pd.horizon_factor > 50:
+            raise ValueError(f"pd.horizon_factor = {self.pd.horizon_factor} gives {2 * round(self.pd.horizon_factor)} bonds per node; at most 50 is allowed (the paper uses 3.015)")
+        budget.check(L, self.fe.dx, self.pd.dx, self.pd.horizon_factor, self.time.dt, self.time.t_end, len(self.time.snapshot_times))
         return self
 
     @property

@@ -165,65 +165,70 @@ def kappa_per_node(case: Case) -> float:
     raise ValueError(f"arlequin.kappa_scaling = {scaling!r} is not valid; valid: 'nodal', 'per_volume'")
 
 
-def assemble(case: Case, kappa_node: float | None = None) -> ArlequinModel:
-    """Assemble the blended mass (kg) and stiffness (N/m) of ``case`` (vectorised, sparse)."""
-    cfg = case.arlequin
-    E, A, rho = case.material.E, case.geometry.A, case.material.rho
-    kind = cfg.weight
-    if kind not in WEIGHTS:
-        raise ValueError(f"arlequin.weight = {kind!r} is not valid; valid: {', '.join(WEIGHTS)}")
-    e0, x_lo, x_hi = overlap_zone(case)
-    tol = 1e-9 * case.geometry.L
-    # FE part: nodes 0 .. e0 + n_el on the FE lattice, i.e. [0, x_hi]
-    x_fe = fe_lattice(case)[: e0 + cfg.overlap_elements + 1]
-    # PD part: every lattice node whose cell reaches into the overlap, up to x = L
-    xp_all = pd_lattice(case)
-    dx = case.pd_dx
-    x_pd = xp_all[xp_all + 0.5 * dx > x_lo + tol]
-    if x_pd[0] <= tol:
-        raise ValueError("the Arlequin PD part reaches x = 0: move coupling.x_interface right or shrink the overlap")
-
-    # FE: element weights and nodal masses
+def _fe_masses(kind: str, x_fe: np.ndarray, x_lo: float, x_hi: float, rho: float, A: float) -> np.ndarray:
+    """FE nodal masses (kg) weighted by ``kind``: rho A * integral of alpha N_j (row-sum lumping)."""
     a, b = x_fe[:-1], x_fe[1:]
     h = b - a
-    m0, m1 = alpha_moments(kind, a, b, x_lo, x_hi)
-    alpha_e = m0 / h
-    left = (b * m0 - m1) / h  # int alpha N_left
-    right = (m1 - a * m0) / h  # int alpha N_right
+    f0, f1 = alpha_moments(kind, a, b, x_lo, x_hi)
+    m = np.zeros(x_fe.size)
+    np.add.at(m, np.arange(x_fe.size - 1), rho * A * (b * f0 - f1) / h)  # int alpha N_left
+    np.add.at(m, np.arange(1, x_fe.size), rho * A * (f1 - a * f0) / h)  # int alpha N_right
+    return m
+
+
+def _fe_part(case: Case, x_fe: np.ndarray, x_lo: float, x_hi: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, sp.csr_matrix]:
+    """FE element weights alpha_e, mass weights, unweighted lumped masses (kg) and the weighted stiffness (N/m)."""
+    cfg = case.arlequin
+    E, A, rho = case.material.E, case.geometry.A, case.material.rho
+    a, b = x_fe[:-1], x_fe[1:]
+    h = b - a
+    alpha_e = alpha_moments(cfg.weight, a, b, x_lo, x_hi)[0] / h
     n_fe = x_fe.size
-    m_fe = np.zeros(n_fe)
-    np.add.at(m_fe, np.arange(n_fe - 1), rho * A * left)
-    np.add.at(m_fe, np.arange(1, n_fe), rho * A * right)
-    m_fe_full = np.zeros(n_fe)
-    m_fe_full[:-1] += 0.5 * rho * A * h
-    m_fe_full[1:] += 0.5 * rho * A * h
-    w_fe = np.maximum(m_fe / m_fe_full, cfg.alpha_min)
+    m_full = np.zeros(n_fe)
+    m_full[:-1] += 0.5 * rho * A * h
+    m_full[1:] += 0.5 * rho * A * h
+    mass_kind = "constant" if cfg.mass_weight == "constant" else cfg.weight  # constant: masses blended with 1/2
+    w_fe = np.maximum(_fe_masses(mass_kind, x_fe, x_lo, x_hi, rho, A) / m_full, cfg.alpha_min)
     ke = alpha_e * E * A / h
     i = np.arange(n_fe - 1)
     k_fe = sp.csr_matrix(
         (np.concatenate([ke, ke, -ke, -ke]), (np.concatenate([i, i + 1, i, i + 1]), np.concatenate([i, i + 1, i + 1, i]))),
         shape=(n_fe, n_fe),
     )
+    return alpha_e, w_fe, m_full, k_fe
 
-    # PD: cell-mean mass weights, segment-mean bond weights
-    c0, _ = alpha_moments(kind, x_pd - 0.5 * dx, x_pd + 0.5 * dx, x_lo, x_hi)
+
+def _pd_part(case: Case, x_pd: np.ndarray, x_lo: float, x_hi: float) -> tuple[np.ndarray, Bonds, np.ndarray, np.ndarray, sp.csr_matrix]:
+    """PD cell-mean mass weights, bonds with segment-mean weights (and the weights), volumes (m^3), stiffness (N/m)."""
+    cfg = case.arlequin
+    E, A, dx, delta = case.material.E, case.geometry.A, case.pd_dx, case.delta
+    mass_kind = "constant" if cfg.mass_weight == "constant" else cfg.weight
+    c0, _ = alpha_moments(mass_kind, x_pd - 0.5 * dx, x_pd + 0.5 * dx, x_lo, x_hi)
     w_pd = np.maximum(1.0 - c0 / dx, cfg.alpha_min)
-    if cfg.mass_weight == "constant":  # masses blended with alpha = 1/2 in the overlap
-        mk = "constant"
-        f0, f1 = alpha_moments(mk, a, b, x_lo, x_hi)
-        m_fe = np.zeros(n_fe)
-        np.add.at(m_fe, np.arange(n_fe - 1), rho * A * (b * f0 - f1) / h)
-        np.add.at(m_fe, np.arange(1, n_fe), rho * A * (f1 - a * f0) / h)
-        w_fe = np.maximum(m_fe / m_fe_full, cfg.alpha_min)
-        c0, _ = alpha_moments(mk, x_pd - 0.5 * dx, x_pd + 0.5 * dx, x_lo, x_hi)
-        w_pd = np.maximum(1.0 - c0 / dx, cfg.alpha_min)
-    delta = case.delta
     raw = find_bonds(x_pd, np.full(x_pd.size, dx), delta, case.pd.partial_volumes)
-    s0, _ = alpha_moments(kind, x_pd[raw.i], x_pd[raw.j], x_lo, x_hi)
+    s0, _ = alpha_moments(cfg.weight, x_pd[raw.i], x_pd[raw.j], x_lo, x_hi)
     w_b = 1.0 - s0 / raw.length
     bonds = Bonds(raw.i, raw.j, raw.length, raw.beta_ij * w_b, raw.beta_ji * w_b)
     vol = np.full(x_pd.size, A * dx)
-    k_pd = bond_stiffness(bonds, vol, micromodulus(E, A, delta), x_pd.size)
+    return w_pd, bonds, w_b, vol, bond_stiffness(bonds, vol, micromodulus(E, A, delta), x_pd.size)
+
+
+def assemble(case: Case, kappa_node: float | None = None) -> ArlequinModel:
+    """Assemble the blended mass (kg) and stiffness (N/m) of ``case`` (vectorised, sparse)."""
+    cfg = case.arlequin
+    if cfg.weight not in WEIGHTS:
+        raise ValueError(f"arlequin.weight = {cfg.weight!r} is not valid; valid: {', '.join(WEIGHTS)}")
+    e0, x_lo, x_hi = overlap_zone(case)
+    tol = 1e-9 * case.geometry.L
+    # FE part: nodes 0 .. e0 + n_el on the FE lattice, i.e. [0, x_hi]
+    x_fe = fe_lattice(case)[: e0 + cfg.overlap_elements + 1]
+    # PD part: every lattice node whose cell reaches into the overlap, up to x = L
+    xp_all = pd_lattice(case)
+    x_pd = xp_all[xp_all + 0.5 * case.pd_dx > x_lo + tol]
+    if x_pd[0] <= tol:
+        raise ValueError("the Arlequin PD part reaches x = 0: move coupling.x_interface right or shrink the overlap")
+    alpha_e, w_fe, m_fe_full, k_fe = _fe_part(case, x_fe, x_lo, x_hi)
+    w_pd, bonds, w_b, vol, k_pd = _pd_part(case, x_pd, x_lo, x_hi)
 
     # penalty: z = u_PD(coupled) - N u_FE
     coupled = np.flatnonzero(x_pd <= x_hi + tol)
@@ -236,7 +241,7 @@ def assemble(case: Case, kappa_node: float | None = None) -> ArlequinModel:
     # global dofs sorted by x keep K banded (LAPACK banded eigen-solver for the critical dt)
     order = np.argsort(np.concatenate([x_fe, x_pd]), kind="stable")
     P = sp.csr_matrix((np.ones(order.size), (np.arange(order.size), order)), shape=(order.size, order.size))
-    mass = np.concatenate([m_fe_full * w_fe, rho * vol * w_pd])[order]
+    mass = np.concatenate([m_fe_full * w_fe, case.material.rho * vol * w_pd])[order]
     k_models = (P @ sp.block_diag([k_fe, k_pd], format="csr") @ P.T).tocsr()
     k_pen = (P @ k_pen @ P.T).tocsr()
     kn = kappa_per_node(case) if kappa_node is None else float(kappa_node)

@@ -196,6 +196,61 @@ class StudyRun:
     skipped: list[str] = field(default_factory=list)
 
 
+def _pending(plans: list[StudyRun]) -> list[RunPoint]:
+    """The points not yet done (each output directory once); fills the plans' ran/skipped lists."""
+    pending: list[RunPoint] = []
+    seen: set[Path] = set()
+    for plan in plans:
+        for p in plan.points:
+            if is_done(p) or p.out in seen:
+                plan.skipped.append(p.label)
+            else:
+                seen.add(p.out)
+                pending.append(p)
+                plan.ran.append(p.label)
+    return pending
+
+
+def _execute(pending: list[RunPoint], jobs: int, bar) -> None:
+    """Run ``pending`` in a process pool: missing references first (each once, longest first),
+    every run as soon as the references it needs exist."""
+    refs: dict[Path, tuple[Case, str]] = {}
+    needs: dict[int, set[Path]] = {}
+    for i, p in enumerate(pending):
+        needs[i] = set()
+        for model in references_needed(p):
+            path = reference_path(p.case, model)
+            if not path.is_file():
+                refs.setdefault(path, (p.case, model))
+                needs[i].add(path)
+    if bar is not None:
+        bar.total = len(pending) + len(refs)
+        bar.refresh()
+    with ProcessPoolExecutor(max_workers=min(jobs, len(pending) + len(refs))) as pool:
+        running: dict[Future, tuple[str, Any]] = {}
+        for path, (case, model) in sorted(refs.items(), key=lambda kv: -estimated_cost(kv[1][0], kv[1][1])):
+            running[pool.submit(_task_reference, case, model)] = ("ref", path)
+        waiting = sorted(range(len(pending)), key=lambda i: -pending[i].cost)
+        done_refs: set[Path] = set()
+
+        def _submit_ready() -> None:
+            for i in [i for i in waiting if needs[i] <= done_refs]:
+                waiting.remove(i)
+                running[pool.submit(_task_run, pending[i])] = ("run", i)
+
+        _submit_ready()
+        while running:
+            finished, _ = wait(list(running), return_when=FIRST_COMPLETED)
+            for fut in finished:
+                kind, what = running.pop(fut)
+                fut.result()  # a worker crash is a bug: let it surface
+                if kind == "ref":
+                    done_refs.add(what)
+                if bar is not None:
+                    bar.update(1)
+            _submit_ready()
+
+
 def run_studies(
     studies: list[Study], reduced: bool = False, root: Path | None = None, jobs: int | None = None, progress: bool = True
 ) -> list[StudyRun]:
@@ -209,55 +264,16 @@ def run_studies(
     jobs = max(1, jobs or os.cpu_count() or 1)
     t_start = time.perf_counter()
     plans = [StudyRun(s, expand(s, reduced, root), root / s.name) for s in studies]  # validates all first
-    pending: list[RunPoint] = []
-    seen: set[Path] = set()
-    for plan in plans:
-        for p in plan.points:
-            if is_done(p) or p.out in seen:
-                plan.skipped.append(p.label)
-            else:
-                seen.add(p.out)
-                pending.append(p)
-                plan.ran.append(p.label)
-    refs: dict[Path, tuple[Case, str]] = {}
-    needs: dict[int, set[Path]] = {}
-    for i, p in enumerate(pending):
-        needs[i] = set()
-        for model in references_needed(p):
-            path = reference_path(p.case, model)
-            if not path.is_file():
-                refs.setdefault(path, (p.case, model))
-                needs[i].add(path)
+    pending = _pending(plans)
     bar = None
     if progress:
         from tqdm import tqdm
 
         n_skip = sum(len(pl.skipped) for pl in plans)
-        bar = tqdm(total=len(pending) + len(refs), desc=f"studies ({n_skip} cached)" if len(plans) > 1 else f"{plans[0].study.name} ({n_skip} cached)" if plans else "study", unit="run")
+        desc = f"studies ({n_skip} cached)" if len(plans) > 1 else f"{plans[0].study.name} ({n_skip} cached)" if plans else "study"
+        bar = tqdm(total=len(pending), desc=desc, unit="run")
     if pending:
-        with ProcessPoolExecutor(max_workers=min(jobs, len(pending) + len(refs))) as pool:
-            running: dict[Future, tuple[str, Any]] = {}
-            for path, (case, model) in sorted(refs.items(), key=lambda kv: -estimated_cost(kv[1][0], kv[1][1])):
-                running[pool.submit(_task_reference, case, model)] = ("ref", path)
-            waiting = sorted(range(len(pending)), key=lambda i: -pending[i].cost)
-            done_refs: set[Path] = set()
-
-            def _submit_ready() -> None:
-                for i in [i for i in waiting if needs[i] <= done_refs]:
-                    waiting.remove(i)
-                    running[pool.submit(_task_run, pending[i])] = ("run", i)
-
-            _submit_ready()
-            while running:
-                finished, _ = wait(list(running), return_when=FIRST_COMPLETED)
-                for fut in finished:
-                    kind, what = running.pop(fut)
-                    fut.result()  # a worker crash is a bug: let it surface
-                    if kind == "ref":
-                        done_refs.add(what)
-                    if bar is not None:
-                        bar.update(1)
-                _submit_ready()
+        _execute(pending, jobs, bar)
     if bar is not None:
         bar.close()
     for plan in plans:

@@ -1,0 +1,95 @@
+"""What a case would cost before anything is allocated: steps and memory, checked against the machine.
+
+The estimate counts what the built-in solvers hold (SI units, bytes): per PD node its bonds
+(CSR stiffness three times: K, K_A, K_B) and a dozen state vectors, the same for FE nodes, the
+per-commit history of every solver (8 float64 a row), the snapshots, and a PD reference of the
+same size. It is an upper-side estimate within a factor of about two; its purpose is to refuse
+runs that cannot fit, naming the field that drives them, instead of failing after minutes.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+#: most time steps one run may take (case 1 takes 1.7e5; 1e9 steps of 25 us are 7 hours)
+MAX_STEPS = 10**9
+#: bytes a run may take of the memory available at start (the rest: Python, libraries, the OS)
+MEMORY_SHARE = 0.8
+
+
+def _meminfo(key: str, path: str = "/proc/meminfo") -> int | None:
+    try:
+        with open(path) as fh:
+            for line in fh:
+                if line.startswith(key + ":"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError):
+        pass
+    return None
+
+
+def _cgroup_room() -> int | None:
+    """memory.max - memory.current of this process's cgroup (v2), if it has a limit."""
+    try:
+        rel = open("/proc/self/cgroup").read().strip().split("::", 1)[-1]
+        base = "/sys/fs/cgroup" + rel
+        limit = open(f"{base}/memory.max").read().strip()
+        if limit == "max":
+            return None
+        return int(limit) - int(open(f"{base}/memory.current").read())
+    except (OSError, ValueError):
+        return None
+
+
+def _rlimit_room() -> int | None:
+    """RLIMIT_AS minus this process's virtual size, if an address-space limit is set (ulimit -v)."""
+    import resource
+
+    soft, _ = resource.getrlimit(resource.RLIMIT_AS)
+    if soft == resource.RLIM_INFINITY:
+        return None
+    used = _meminfo("VmSize", "/proc/self/status") or 0
+    return soft - used
+
+
+def available_bytes() -> int:
+    """Memory a run may still take (bytes): the least of MemAvailable, the cgroup's room and the
+    address-space limit's room."""
+    rooms = [r for r in (_meminfo("MemAvailable"), _cgroup_room(), _rlimit_room()) if r is not None]
+    if not rooms:
+        try:
+            rooms = [int(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))]
+        except (ValueError, OSError, AttributeError):  # pragma: no cover - not Linux
+            return 1 << 62
+    return max(0, min(rooms))
+
+
+def estimate(L: float, fe_dx: float, pd_dx: float, horizon_factor: float, n_steps: int, n_snapshots: int) -> dict[str, float]:
+    """Bytes a run of the bar cases needs, by part, and the largest part's name."""
+    n_pd = L / pd_dx + 1
+    n_fe = L / fe_dx + 1
+    neighbours = 2 * math.floor(horizon_factor + 0.5 + 1e-12) + 1  # nonzeros per PD row
+    parts = {
+        "pd.dx": 2 * n_pd * (3 * 12 * neighbours + 12 * 8),  # the run's PD part and a PD reference
+        "fe.dx": 2 * n_fe * (3 * 12 * 3 + 12 * 8),
+        "time.t_end / time.dt": 3 * (n_steps + 1) * 8 * 8,  # history rows of two solvers and a reference
+        "time.snapshot_times": 2 * n_snapshots * (n_pd + n_fe) * 8,
+    }
+    parts["total"] = sum(parts.values())
+    return parts
+
+
+def check(L: float, fe_dx: float, pd_dx: float, horizon_factor: float, dt: float, t_end: float, n_snapshots: int) -> None:
+    """Raise ValueError naming the field when the run takes too many steps or more memory than the machine has."""
+    steps = t_end / dt
+    if not steps <= MAX_STEPS:
+        raise ValueError(f"time.t_end / time.dt = {t_end:g} s / {dt:g} s = {steps:.3g} steps; a run may take at most {MAX_STEPS:.0e} steps")
+    parts = estimate(L, fe_dx, pd_dx, horizon_factor, int(steps), n_snapshots)
+    have = MEMORY_SHARE * available_bytes()
+    if parts["total"] > have:
+        field = max((k for k in parts if k != "total"), key=parts.get)
+        raise ValueError(
+            f"the run would need about {parts['total'] / 2**30:.3g} GiB of memory (mostly from {field}: {parts[field] / 2**30:.3g} GiB), "
+            f"more than the {have / 2**30:.3g} GiB this machine has available; coarsen {field.split(' ')[0]} or shorten the run"
+        )
