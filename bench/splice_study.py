@@ -18,7 +18,8 @@ from pathlib import Path
 
 from pdfe.cases.loader import load_case
 from pdfe.coupling_manager.runner import RunOptions, run_case
-from pdfe.solvers.splice import build_splice, reflection_estimate
+from pdfe.solvers.dispersion import reflection_estimate
+from pdfe.solvers.splice import build_splice
 
 PAPER_R_5E4 = 0.65e-9  # m, paper Sect. 4.3.2 at dx = 5e-4 m
 

@@ -11,7 +11,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from pdfe.cases import budget
+from pdfe.cases.budget import check as check_budget
 
 
 class _Strict(BaseModel):
@@ -177,7 +177,8 @@ class SpliceCfg(_Strict):
 class Case(_Strict):
     """One benchmark: model data, loads, grids, time stepping, coupling parameters and metrics."""
 
-    name: str
+    name: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,99}$",
+                      description="case name (letters, digits, '_', '-', '.'; it names the default result directory)")
     description: str = ""
     material: Material
     geometry: Geometry
@@ -204,7 +205,7 @@ class Case(_Strict):
             raise ValueError(f"time.dt = {self.time.dt} s is larger than time.t_end = {self.time.t_end} s")
         if self.pd.horizon_factor > 50:
             raise ValueError(f"pd.horizon_factor = {self.pd.horizon_factor} gives {2 * round(self.pd.horizon_factor)} bonds per node; at most 50 is allowed (the paper uses 3.015)")
-        budget.check(L, self.fe.dx, self.pd.dx, self.pd.horizon_factor, self.time.dt, self.time.t_end, len(self.time.snapshot_times))
+        check_budget(L, self.fe.dx, self.pd.dx, self.pd.horizon_factor, self.time.dt, self.time.t_end, len(self.time.snapshot_times))
         return self
 
     @property

@@ -9,6 +9,8 @@ from __future__ import annotations
 import contextlib
 import logging
 import shutil
+import signal
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -18,7 +20,8 @@ from pdfe.cases.schema import Case
 from pdfe.coupling_manager.endpoints import Endpoint, InprocEndpoint
 from pdfe.coupling_manager.launch import Launched, start_solver, wait_ready
 from pdfe.coupling_manager.metrics import result_from
-from pdfe.coupling_manager.recording import LogCapture
+from pdfe.coupling_manager import checkpoint as ckpt
+from pdfe.coupling_manager.recording import LogCapture, RunControl
 from pdfe.coupling_manager.results import Result, check_output_dir, prepare_output_dir, write_result_dir
 from pdfe.coupling_manager.runner import RunOutcome, run_solver
 from pdfe.coupling_manager.schwarz import Schwarz
@@ -34,11 +37,51 @@ DEFAULT_METHOD = "schwarz"
 
 
 class RunFailed(RuntimeError):
-    """A run stopped early; ``result`` holds everything up to the last step both solvers committed."""
+    """A run stopped early; ``result`` holds everything up to the last step both solvers committed,
+    ``signum`` the signal that interrupted it (None for a failure)."""
 
-    def __init__(self, message: str, result: Result):
+    def __init__(self, message: str, result: Result, signum: int | None = None):
         super().__init__(message)
-        self.result = result
+        self.result, self.signum = result, signum
+
+
+class _Output:
+    """The result directory: checked before computing, created (an earlier run's files removed
+    with ``overwrite``) at the first write, i.e. a checkpoint or the final result."""
+
+    def __init__(self, out: Path | None, overwrite: bool):
+        self.path = check_output_dir(Path(out), overwrite) if out is not None else None
+        self.overwrite, self._ready = overwrite, False
+
+    def ensure(self) -> Path:
+        if not self._ready:
+            prepare_output_dir(self.path, self.overwrite)
+            self._ready = True
+        return self.path
+
+
+@contextlib.contextmanager
+def stop_on_signals(control: RunControl) -> Iterator[None]:
+    """SIGINT and SIGTERM ask ``control`` to stop at the next step boundary (main thread only);
+    a second signal of the same kind ends the process at once."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = {}
+
+    def handler(signum, frame):
+        if control.stop_signal is not None:
+            signal.signal(signum, old.get(signum, signal.SIG_DFL))
+            raise KeyboardInterrupt
+        control.request_stop(signum)
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        old[sig] = signal.signal(sig, handler)
+    try:
+        yield
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
 
 
 def run(
@@ -55,6 +98,8 @@ def run(
     quiet: bool = True,
     peer_timeout_s: float = 3.0,
     pin_cpus: dict[str, int] | None = None,
+    checkpoint_every: int | None = None,
+    resume: str | Path | None = None,
 ) -> Result:
     """Run ``case`` (a :class:`~pdfe.cases.schema.Case`, a built-in name or a TOML path) with ``method``.
 
@@ -66,35 +111,77 @@ def run(
 
     Returns the :class:`Result` (arrays and metrics in memory). With ``out`` the result directory
     is checked before anything is computed and written at the end (``overwrite`` replaces an
-    earlier run's). Input errors raise ValueError before anything runs; a failure while stepping
-    raises :class:`RunFailed` carrying the partial result (written to ``out`` too).
+    earlier run's), and restart files go there (every ``checkpoint_every`` steps, else every
+    minute, and at an interruption). SIGINT / SIGTERM stop the run at the next step boundary.
+    Input errors raise ValueError before anything runs; a failure or an interruption raises
+    :class:`RunFailed` carrying the partial result (written to ``out`` too).
     """
     case = case if isinstance(case, Case) else load_case(case)
     method = check_method(method or DEFAULT_METHOD)
     if transport not in ("zmq", "inproc"):
         raise ValueError(f"transport {transport!r} is not valid; valid: 'zmq', 'inproc'")
-    out_dir = check_output_dir(Path(out), overwrite) if out is not None else None
+    if checkpoint_every is not None and not 1 <= checkpoint_every <= case.n_steps:
+        raise ValueError(f"--checkpoint-every {checkpoint_every}: give a number of steps in 1..{case.n_steps}")
+    output = _Output(out, overwrite)
+    control = RunControl(checkpoint_every)
     t0 = time.perf_counter()
-    with LogCapture() as cap:
+    with LogCapture() as cap, stop_on_signals(control):
         _log_case(case, method)
+        cp = _load_resume(resume, case, method)
         if method == "schwarz":
-            outcome = _run_schwarz(case, fe, pd, transport, mode, keys, quiet, peer_timeout_s, pin_cpus)
+            outcome = _run_schwarz(case, fe, pd, transport, mode, keys, quiet, peer_timeout_s, pin_cpus, control, output, cp)
         else:
             solver = build_solver(method, case, "reference")  # input errors raise here, before any write
             info = solver.describe()
             log.info("solver %s: %d nodes, dt_critical = %.6g s", info.name, info.n_nodes, info.dt_critical)
-            outcome = run_solver(case, solver, quiet, desc=f"{case.name}/{method}")
+            outcome = run_solver(case, solver, method, quiet, control, _CheckpointDir(output), cp)
         if outcome.status != "ok":
-            log.error("run failed: %s", outcome.error)
+            log.error("run %s: %s", outcome.status, outcome.error)
         result = result_from(case, method, outcome, "", time.perf_counter() - t0)
+        if cp is not None:
+            result.metrics["resumed_from_step"] = cp.step
+        result.metrics["checkpoints_written"] = control.checkpoints
         log.info("done in %.3f s: %s", result.metrics["wall_seconds"], {k: v for k, v in result.metrics.items() if isinstance(v, (int, float))})
     result.log = cap.text
-    if out_dir is not None:
-        write_result_dir(prepare_output_dir(out_dir, overwrite), case, result.arrays, result.metrics, result.log, result.files)
+    if output.path is not None:
+        also = [ckpt.FILE] if (output.path / ckpt.FILE).is_file() else []
+        write_result_dir(output.ensure(), case, result.arrays, result.metrics, result.log, result.files, also)
     if result.status != "ok":
-        where = f"; results up to the last committed step are in {out_dir}" if out_dir is not None else ""
-        raise RunFailed(f"{result.metrics.get('error')}{where}", result)
+        where = f"; results up to the last committed step are in {output.path}" if output.path is not None else ""
+        resume_hint = f" (continue with: pdfe run --resume {output.path})" if control.checkpoints and output.path is not None else ""
+        raise RunFailed(f"{result.metrics.get('error')}{where}{resume_hint}", result, outcome.signum)
     return result
+
+
+class _CheckpointDir:
+    """Where a run loop writes its restart file: the result directory, created on first use."""
+
+    def __init__(self, output: _Output):
+        self.output = output
+
+    def __fspath__(self) -> str:
+        return str(self.output.ensure())
+
+    def __truediv__(self, name: str) -> Path:
+        return self.output.ensure() / name
+
+    def __bool__(self) -> bool:
+        return self.output.path is not None
+
+
+def _load_resume(resume, case: Case, method: str) -> ckpt.Checkpoint | None:
+    """The checkpoint to continue from, checked against the case and the method."""
+    if resume is None:
+        return None
+    cp = ckpt.load(Path(resume))
+    from pdfe.cases.loader import case_digest
+
+    if cp.meta.get("method") != method:
+        raise ValueError(f"--resume {resume}: the checkpoint is of method {cp.meta.get('method')!r}, not {method!r}")
+    if cp.meta.get("case_digest") != case_digest(case):
+        raise ValueError(f"--resume {resume}: the checkpoint belongs to another case (resume with the result directory's own case.toml)")
+    log.info("resuming from the checkpoint of step %d in %s", cp.step, resume)
+    return cp
 
 
 def _log_case(case: Case, method: str) -> None:
@@ -105,15 +192,22 @@ def _log_case(case: Case, method: str) -> None:
             log.info("%s.dx adjusted from %.6g m to %.9g m so that L is a whole number of cells", sec, given, dx_adj)
 
 
-def _run_schwarz(case: Case, fe, pd, transport: str, mode: str, keys, quiet: bool, peer_timeout_s: float, pin) -> RunOutcome:
+def _run_schwarz(case: Case, fe, pd, transport: str, mode: str, keys, quiet: bool, peer_timeout_s: float, pin,
+                 control: RunControl, output: _Output, cp: ckpt.Checkpoint | None) -> RunOutcome:
     schwarz_layout(case)  # a bad layout is an input error: say so here, not from a child process
+    out = _CheckpointDir(output) if output.path is not None else None
     if transport == "inproc" and fe is None and pd is None:
         fe, pd = build_solver("fe", case, "schwarz"), build_solver("pd", case, "schwarz")
-        return Schwarz(fe, pd, case, mode=mode, log=log).loop(quiet)
+        coupling = Schwarz(fe, pd, case, mode=mode, log=log)
+        if cp is not None:
+            coupling.resume_from(cp)
+        return coupling.loop(quiet, control, out)
     with solver_processes(case, fe, pd, keys, pin) as (fe_ep, pd_ep, launched):
         t_setup = time.perf_counter()
         coupling = Schwarz(fe_ep, pd_ep, case, mode=mode, log=log, local=len(launched) == 2, peer_timeout_s=peer_timeout_s)
-        outcome = coupling.loop(quiet)
+        if cp is not None:
+            coupling.resume_from(cp)
+        outcome = coupling.loop(quiet, control, out)
         outcome.extra["setup_seconds"] = time.perf_counter() - t_setup
         if coupling.failed is not None:  # the other solver may be mid-run, waiting for its dead peer: stop both now
             launched.failed.update(la.name for la in launched)

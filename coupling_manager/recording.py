@@ -59,6 +59,11 @@ class Recorder:
         if 0 in self._pending:
             self.grab(0)
 
+    def restore(self, snaps: dict[int, list[dict[str, np.ndarray]]], actual: dict[int, int], step: int) -> None:
+        """Continue a run from ``step``: the snapshots it took (from a checkpoint) and those still due."""
+        self.snaps, self.actual = dict(snaps), dict(actual)
+        self._pending = [s for s in sorted(set(self.steps)) if s > step and s not in self.snaps]
+
     def next_snapshot_step(self) -> int | None:
         """The next step at which :meth:`grab` must be called, or None."""
         return self._pending[0] if self._pending else None
@@ -121,31 +126,94 @@ class Progress:
             self._bar.close()
 
 
+class RunInterrupted(Exception):
+    """The run was asked to stop (SIGINT or SIGTERM): raised at the next step boundary."""
+
+    def __init__(self, signum: int, step: int):
+        import signal
+
+        super().__init__(f"interrupted by {signal.Signals(signum).name} after time step {step}")
+        self.signum, self.step = signum, step
+
+
+class RunControl:
+    """What may stop a run or make it write a restart file, between time steps.
+
+    ``checkpoint_every``: steps between checkpoints (None: every ``checkpoint_seconds`` of wall
+    time); the loop owner sets ``writer(step)``, which writes one. ``request_stop(signum)`` (a
+    signal handler) makes the next boundary write a checkpoint and raise :class:`RunInterrupted`.
+    """
+
+    def __init__(self, checkpoint_every: int | None = None, checkpoint_seconds: float = 60.0):
+        import time
+
+        self.checkpoint_every = checkpoint_every
+        self.checkpoint_seconds = checkpoint_seconds
+        self.writer = None
+        self.stop_signal: int | None = None
+        self.checkpoints = 0
+        self._clock = time.monotonic
+        self._last = time.monotonic()
+
+    def request_stop(self, signum: int) -> None:
+        self.stop_signal = signum
+
+    def next_step(self, after: int) -> int | None:
+        """The next step-based checkpoint after ``after``, or None."""
+        k = self.checkpoint_every
+        return None if not k else (after // k + 1) * k
+
+    def due(self, step: int) -> bool:
+        """True when the loop must settle at ``step`` (both solvers committed, no trial) for this control."""
+        if self.writer is None and self.stop_signal is None:
+            return False
+        if self.stop_signal is not None:
+            return True
+        if self.checkpoint_every:
+            return step % self.checkpoint_every == 0
+        return self._clock() - self._last > self.checkpoint_seconds
+
+    def settled(self, step: int, last: bool = False) -> None:
+        """Both solvers committed ``step`` with no trial pending: checkpoint if due, stop if asked."""
+        if self.writer is not None and not last and (self.stop_signal is not None or self.due(step)):
+            self.writer(step)
+            self.checkpoints += 1
+            self._last = self._clock()
+        if self.stop_signal is not None and not last:
+            raise RunInterrupted(self.stop_signal, step)
+
+
 class StepClock:
     """The bookkeeping every run loop does after it commits steps: snapshots that are due,
-    progress, and the furthest step the loop may reach before it must report back."""
+    progress, checkpoints and stop requests (:class:`RunControl`), and the furthest step the loop
+    may reach before it must report back."""
 
-    def __init__(self, recorder: Recorder, n_steps: int, progress: Progress | None = None):
+    def __init__(self, recorder: Recorder, n_steps: int, progress: Progress | None = None,
+                 control: RunControl | None = None, first: int = 0):
         self.recorder = recorder
         self.n_steps = n_steps
         self.progress = progress
-        self.committed = 0
+        self.control = control
+        self.committed = first
+        if progress is not None and first:
+            progress.update(first)
 
     def limit(self, first: int, want: int) -> int:
         """How many steps from ``first`` on (at most ``want``) a loop may run before reporting."""
         m = min(want, self.n_steps - first + 1)
-        nxt = self.recorder.next_snapshot_step()
-        if nxt is not None and nxt >= first:
-            m = min(m, nxt - first + 1)
+        for nxt in (self.recorder.next_snapshot_step(), self.control.next_step(first - 1) if self.control else None):
+            if nxt is not None and nxt >= first:
+                m = min(m, nxt - first + 1)
         return max(m, 1)
 
     def due(self, step: int) -> bool:
-        """True when ``step`` must be reported before the loop goes on (a snapshot step)."""
-        return self.recorder.next_snapshot_step() == step
+        """True when ``step`` must be settled (committed by both) before the loop goes on."""
+        return self.recorder.next_snapshot_step() == step or (self.control is not None and self.control.due(step))
 
-    def advanced(self, step: int, fields_step: int | None = None) -> None:
+    def advanced(self, step: int, fields_step: int | None = None, settled: bool = True) -> None:
         """Steps up to ``step`` are committed by every solver (the fields belong to ``fields_step``
-        when it differs, e.g. a subcycled window's end): grab snapshots due, move the bar."""
+        when it differs, e.g. a subcycled window's end): grab snapshots due, move the bar, and, when
+        ``settled`` (no trial pending anywhere), write a checkpoint if due and stop if asked."""
         rec = self.recorder
         nxt = rec.next_snapshot_step()
         while nxt is not None and nxt <= step:
@@ -154,6 +222,8 @@ class StepClock:
         if self.progress is not None and step > self.committed:
             self.progress.update(step - self.committed)
         self.committed = max(self.committed, step)
+        if settled and self.control is not None:
+            self.control.settled(step, last=step >= self.n_steps)
 
 
 class LogCapture:

@@ -146,13 +146,15 @@ def clear_result_dir(out: Path) -> None:
 
 
 def write_result_dir(
-    out: Path, case: Case, arrays: dict[str, np.ndarray], metrics: dict, log_text: str, extra_files: dict[str, str] | None = None
+    out: Path, case: Case, arrays: dict[str, np.ndarray], metrics: dict, log_text: str, extra_files: dict[str, str] | None = None,
+    also: list[str] | None = None,
 ) -> None:
     """Write all four files (plus method-specific text files such as ``iterations.log``);
-    each is written to a temporary name first, then renamed; metrics.json (listing every file) last."""
+    each is written to a temporary name first, then renamed; metrics.json (listing every file of
+    the run, ``also`` those written elsewhere, e.g. the restart file) last."""
     out.mkdir(parents=True, exist_ok=True)
     extra_files = dict(extra_files or {})
-    metrics = {**metrics, "files": sorted(set(RESULT_FILES) | set(extra_files))}
+    metrics = {**metrics, "files": sorted(set(RESULT_FILES) | set(extra_files) | set(also or ()))}
 
     def _atomic(name: str, writer) -> None:
         tmp = out / f".{name}.tmp"
@@ -187,6 +189,6 @@ def read_result(path: Path | str) -> Result:
     """A result directory back in memory as a :class:`Result`."""
     p = Path(path)
     metrics = read_metrics(p)
-    files = {n: (p / n).read_text() for n in metrics.get("files", []) if n not in RESULT_FILES and (p / n).is_file()}
+    files = {n: (p / n).read_text() for n in metrics.get("files", []) if n not in RESULT_FILES and n.endswith(".log") and (p / n).is_file()}
     log = (p / "run.log").read_text() if (p / "run.log").is_file() else ""
     return Result(load_case(p / "case.toml"), metrics.get("method", ""), read_arrays(p), metrics, log, files)

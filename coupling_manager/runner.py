@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
+from pdfe.cases.loader import case_digest
 from pdfe.cases.schema import Case
-from pdfe.coupling_manager.recording import Progress, Recorder, StepClock
-from pdfe.protocols.lifecycle import Solver
+from pdfe.coupling_manager import checkpoint as ckpt
+from pdfe.coupling_manager.recording import Progress, Recorder, RunControl, RunInterrupted, StepClock
+from pdfe.protocols.lifecycle import Checkpointing, Solver
 from pdfe.solvers.lumped import LumpedLinearSolver
 
 
@@ -24,6 +27,7 @@ class RunOutcome:
     extra: dict = field(default_factory=dict)
     files: dict[str, str] = field(default_factory=dict)
     zone: tuple[float, float] | None = None
+    signum: int | None = None
 
 
 def march(solver: Solver, clock: StepClock, chunk: int = 2000) -> None:
@@ -41,7 +45,7 @@ def march(solver: Solver, clock: StepClock, chunk: int = 2000) -> None:
 
 def _reserve(solver: Solver, case: Case) -> None:
     if isinstance(solver, LumpedLinearSolver):  # avoid re-allocating the history in long runs
-        solver.history.reserve(case.n_steps + 1)
+        solver.history.reserve(case.n_steps + 1 - solver.step_index)
 
 
 def run_monolithic(case: Case, solver: Solver, progress: Progress | None = None) -> dict[str, np.ndarray]:
@@ -52,21 +56,54 @@ def run_monolithic(case: Case, solver: Solver, progress: Progress | None = None)
     return rec.collect()
 
 
-def run_solver(case: Case, solver: Solver, quiet: bool = True, desc: str = "run") -> RunOutcome:
-    """Integrate to t_end; on an exception keep what was committed and say what went wrong."""
-    _reserve(solver, case)
+def _full_history(solver: Solver, resume: ckpt.Checkpoint | None) -> dict[str, np.ndarray]:
+    """The solver's rows from step 0: a resumed run's earlier rows come from its checkpoint."""
+    if resume is None:
+        return solver.probe_history(0)
+    h = solver.probe_history(resume.step + 1)
+    return {k: np.concatenate([resume.histories[0][k], h[k]]) for k in h}
+
+
+def _checkpoint_writer(case: Case, method: str, solver: Solver, rec: Recorder, out: Path, resume):
+    if not isinstance(solver, Checkpointing):
+        return None
+
+    def write(step: int) -> None:
+        meta = {"method": method, "mode": "monolithic", "step": step, "case_digest": case_digest(case), "solvers": 1}
+        ckpt.save(out, ckpt.Checkpoint(meta, [solver.export_state()], [_full_history(solver, resume)], rec.snaps, rec.actual))
+
+    return write
+
+
+def run_solver(case: Case, solver: Solver, method: str, quiet: bool = True, control: RunControl | None = None,
+               out: Path | None = None, resume: ckpt.Checkpoint | None = None) -> RunOutcome:
+    """Integrate to t_end; on an exception or a stop request keep what was committed and say why.
+
+    With ``out`` and a checkpointing solver, ``control`` makes it write restart files there;
+    ``resume`` continues from one (the solver is brought to its state first).
+    """
     info = solver.describe()
     rec = Recorder(case, [solver], [info])
-    bar = Progress(case.n_steps, desc, quiet)
-    clock = StepClock(rec, case.n_steps, bar)
-    status, error = "ok", None
+    if resume is not None:
+        solver.import_state(resume.states[0])
+        rec.restore(resume.snaps, resume.snap_actual, resume.step)
+    _reserve(solver, case)
+    if control is not None and out is not None:
+        control.writer = _checkpoint_writer(case, method, solver, rec, out, resume)
+    bar = Progress(case.n_steps, f"{case.name}/{method}", quiet)
+    clock = StepClock(rec, case.n_steps, bar, control, first=solver.committed_step())
+    status, error, signum = "ok", None, None
     t0 = time.perf_counter()
     try:
         march(solver, clock)
+    except RunInterrupted as err:
+        status, error, signum = "interrupted", str(err), err.signum
     except Exception as err:  # noqa: BLE001 - reported by the caller, results kept
         status = "failed"
-        error = f"solver {info.name!r} at time step {solver.describe().step_index + 1}: {type(err).__name__}: {err}"
+        error = f"solver {info.name!r} at time step {solver.committed_step() + 1} during 'step': {type(err).__name__}: {err}"
     finally:
         bar.close()
-    extra = {"loop_seconds": time.perf_counter() - t0, "last_committed_step": solver.describe().step_index}
-    return RunOutcome(rec.collect(), status, error, extra, zone=info.coupling_zone)
+    committed = solver.committed_step()
+    extra = {"loop_seconds": time.perf_counter() - t0, "last_committed_step": committed,
+             "solvers": {info.name: {"committed_step": committed, "status": "ok" if status == "ok" else status}}}
+    return RunOutcome(rec.collect([_full_history(solver, resume)]), status, error, extra, zone=info.coupling_zone, signum=signum)

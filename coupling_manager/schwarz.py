@@ -38,7 +38,7 @@ import numpy as np
 
 from pdfe.cases.schema import Case
 from pdfe.coupling_manager.endpoints import Endpoint, InprocEndpoint, SolverFailure, open_direct_path
-from pdfe.coupling_manager.recording import LogCapture, Progress, Recorder, StepClock, empty_history
+from pdfe.coupling_manager.recording import LogCapture, Progress, Recorder, RunControl, RunInterrupted, StepClock, empty_history
 from pdfe.coupling_manager.relaxation import make_relaxation
 from pdfe.coupling_manager.runner import RunOutcome
 from pdfe.protocols.lifecycle import PROTOCOL_VERSION, Solver, SolverInfo
@@ -156,6 +156,8 @@ class Schwarz:
         self.rows_fetched = [0, 0]
         self.committed = 0
         self.failed: SolverFailure | None = None
+        self.vars: dict[str, np.ndarray] = {}  # the iteration's state between steps (a checkpoint keeps it)
+        self._resume = None
 
     def _choose_mode(self, mode: str, fcaps: frozenset[str], pcaps: frozenset[str]) -> str:
         cfg = self.case.schwarz
@@ -191,10 +193,23 @@ class Schwarz:
             self.histories[k].append({key: v[skip:] for key, v in h.items()})
             self.rows_fetched[k] += len(h["t"]) - skip
 
-    def fetch_history(self) -> None:
-        """Pull the per-commit records the solvers made since the last fetch."""
+    def drain(self) -> None:
+        """Keep the history rows that came with the solvers' replies."""
         for k, ep in enumerate(self.endpoints):
-            self.add_history(k, ep.probe_history(self.rows_fetched[k]))
+            for rows in ep.take_rows():
+                self.add_history(k, rows)
+
+    def fetch_history(self, timeout_s: float | None = None) -> None:
+        """Pull the per-commit records the solvers made since the last fetch."""
+        self.drain()
+        for k, ep in enumerate(self.endpoints):
+            h = ep.probe_history(self.rows_fetched[k], timeout_s) if timeout_s is not None and ep.transport == "zmq" else ep.probe_history(self.rows_fetched[k])
+            self.add_history(k, h)
+
+    def history_of(self, k: int) -> dict[str, np.ndarray]:
+        """Solver ``k``'s rows so far, in one dict."""
+        chunks = self.histories[k]
+        return {key: np.concatenate([c[key] for c in chunks]) for key in chunks[0]} if chunks else empty_history()
 
     def merged_histories(self) -> list[dict]:
         """Both solvers' records over the time both have reached (the last globally committed step).
@@ -202,9 +217,7 @@ class Schwarz:
         With subcycling the FE has one row per window: its energies are interpolated (linearly in
         time) onto the PD rows, so that energies can be summed over one time axis.
         """
-        out = []
-        for chunks in self.histories:
-            out.append({k: np.concatenate([c[k] for c in chunks]) for k in chunks[0]} if chunks else empty_history())
+        out = [self.history_of(0), self.history_of(1)]
         if self.case.schwarz.fe_substeps > 1 and all(len(h["t"]) for h in out):
             fe_h, pd_h = out
             keep = pd_h["t"] <= fe_h["t"][-1] * (1 + 1e-12)
@@ -226,6 +239,10 @@ class Schwarz:
     def _layer_values(self, ep: Endpoint, info: SolverInfo, layer: str) -> np.ndarray:
         return ep.fields()["u"][np.asarray(info.layers[layer].nodes)]
 
+    def _own_step(self, k: int, step: int) -> int:
+        """Solver ``k``'s own step index at PD step ``step`` (the FE steps once per window when subcycling)."""
+        return step // self.case.schwarz.fe_substeps if k == 0 else step
+
     # -- relay mode: the manager carries every iteration ------------------------------------------
     def _sweep(self, n: int, k: int, g1: np.ndarray, g2: np.ndarray, cs: int | None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """One Gauss-Seidel or Jacobi sweep: returns (g1, g2, g_old, g_new) with the new interface data."""
@@ -244,15 +261,23 @@ class Schwarz:
         p_out = pd.advance_recv(n, k)[f.pd_out]
         return g1, g2, g2, map_interface(f.w_fe, p_out)
 
+    def _start_values(self, names: tuple[str, str]) -> tuple[np.ndarray, np.ndarray]:
+        """The first Gamma guesses: from the committed layers, or the resumed manager state."""
+        if names[0] in self.vars:
+            return self.vars[names[0]], self.vars[names[1]]
+        f = self.ifc
+        g_a = map_interface(f.w_pd, self._layer_values(self.fe, self.fe_info, f.fe_out))  # Gamma_1 data
+        g_b = map_interface(f.w_fe, self._layer_values(self.pd, self.pd_info, f.pd_out))  # Gamma_2 data
+        return g_a, g_b
+
     def _relay(self, clock: StepClock) -> None:
         """Manager-carried iterations; the commit rides on the next step's first advance when both offer it."""
-        cfg, f = self.case.schwarz, self.ifc
+        cfg = self.case.schwarz
         relax = make_relaxation(cfg.relaxation, cfg.omega)
-        g2 = map_interface(f.w_fe, self._layer_values(self.pd, self.pd_info, f.pd_out))
-        g1 = map_interface(f.w_pd, self._layer_values(self.fe, self.fe_info, f.fe_out))
+        g1, g2 = self._start_values(("g1", "g2"))
         pending = None  # a converged step whose commit rides on the next step's first advance
-        last_fetch = time.monotonic()
-        for n in range(1, clock.n_steps + 1):
+        t_loop, first = time.perf_counter(), clock.committed + 1
+        for n in range(first, clock.n_steps + 1):
             relax.reset()
             res = math.inf
             for k in range(1, cfg.max_iterations + 1):
@@ -272,15 +297,17 @@ class Schwarz:
                 raise SolverFailure("schwarz", f"no convergence after {cfg.max_iterations} iterations (residual {res:.3e} > eps = {cfg.eps:.3e})",
                                     n, cfg.max_iterations, "advance", "no_convergence")
             self.rows.append((n, k, res, relax.omega))
-            fetch = time.monotonic() - last_fetch > 0.5
-            if not self.piggyback or clock.due(n) or n == clock.n_steps or fetch:  # fields and histories need it
+            self.vars = {"g1": g1, "g2": g2}
+            if n - first == 20:  # size every wait to the measured step time from now on
+                self._size_timeouts((time.perf_counter() - t_loop) / 21)
+            if not self.piggyback or clock.due(n) or n == clock.n_steps:  # snapshots, checkpoints need it
                 self._commit_both(n)
+                self.drain()
+                clock.advanced(n)
             else:
                 pending = n
-            clock.advanced(self.committed)
-            if fetch:
-                self.fetch_history()
-                last_fetch = time.monotonic()
+                self.drain()
+                clock.advanced(n - 1, settled=False)
         self.fetch_history()
 
     def _commit_both(self, n: int) -> None:
@@ -289,6 +316,13 @@ class Schwarz:
         self.fe.commit_recv(n)
         self.pd.commit_recv(n)
         self.committed = n
+
+    def _size_timeouts(self, per_step: float) -> None:
+        """Request timeouts from the measured wall time of a step (s): a hung solver is named within
+        seconds whatever the step time, a slow step is never mistaken for a hang."""
+        for ep in self.endpoints:
+            if ep.transport == "zmq":
+                ep.timeout_s = min(ep.timeout_s, max(2.0, 50 * per_step))
 
     # -- window mode: FE subcycling ---------------------------------------------------------------
     def _windows(self, clock: StepClock) -> None:
@@ -304,9 +338,8 @@ class Schwarz:
         cfg, f = self.case.schwarz, self.ifc
         fe, pd, msub = self.fe, self.pd, cfg.fe_substeps
         relax = make_relaxation(cfg.relaxation, cfg.omega)
-        g2 = map_interface(f.w_fe, self._layer_values(pd, self.pd_info, f.pd_out))
-        g1_start = map_interface(f.w_pd, self._layer_values(fe, self.fe_info, f.fe_out))
-        for w in range(1, -(-clock.n_steps // msub) + 1):
+        g1_start, g2 = self._start_values(("g1_start", "g2"))
+        for w in range(clock.committed // msub + 1, -(-clock.n_steps // msub) + 1):
             first = (w - 1) * msub  # PD step at the window start
             pd.checkpoint(first)
             relax.reset()
@@ -328,6 +361,7 @@ class Schwarz:
                 if res <= cfg.eps:
                     break
                 g2 = relax.update(g2.ravel(), r.ravel()).reshape(g2.shape)
+                self._forget_rows(1, first + 1)  # the restored substeps' rows are replaced by the next iteration's
             else:
                 raise SolverFailure("schwarz", f"window {w}: no convergence after {cfg.max_iterations} iterations (residual {res:.3e} > eps = {cfg.eps:.3e})",
                                     first + 1, cfg.max_iterations, "advance", "no_convergence")
@@ -337,8 +371,17 @@ class Schwarz:
             end = w * msub
             self.committed = end
             self.rows.append((end, k, res, relax.omega))
+            self.vars = {"g1_start": g1_start, "g2": g2}
+            self.drain()
             clock.advanced(end, fields_step=end)
         self.fetch_history()
+
+    def _forget_rows(self, k: int, step: int) -> None:
+        """Drop solver ``k``'s rows from ``step`` on (a restored window is recomputed)."""
+        self.drain()
+        self.histories[k] = [h for h in ({key: v[h["step"] < step] for key, v in c.items()} for c in self.histories[k]) if len(h["t"])]
+        self.rows_fetched[k] = min(self.rows_fetched[k], step)
+        self.endpoints[k].take_rows()
 
     # -- peer mode: the solvers exchange directly, the manager supervises in chunks ----------------
     def _direct(self, clock: StepClock) -> dict[str, float]:
@@ -348,17 +391,17 @@ class Schwarz:
         path = open_direct_path(self.fe, self.pd, (f.fe_out, f.fe_in, f.w_fe, pd_shape), (f.pd_out, f.pd_in, f.w_pd, fe_shape),
                                 self.local, self.peer_timeout_s)
         self.log.info("direct data path open (%s)", getattr(path, "endpoint", "in process"))
-        self.fetch_history()  # row 0, the initial state; the run replies carry the rows of their steps
-        n, chunk, per_step = 1, 64, None
+        n, chunk, per_step = clock.committed + 1, 64, None
         while n <= clock.n_steps:
             m = clock.limit(n, chunk)
             t0 = time.perf_counter()
-            rows = path.run(n, m, 3.0 + 20 * (per_step or 1e-3) * m)
+            rows = path.run(n, m, 2.0 + 20 * (per_step or 1e-3) * m)
             dt_wall = time.perf_counter() - t0
             per_step = dt_wall / m if per_step is None else 0.7 * per_step + 0.3 * dt_wall / m
-            if rows is not None:  # history rows streamed with the chunk replies
-                for k, h in enumerate(rows):
-                    self.add_history(k, h)
+            if hasattr(path, "peer_timeout_s"):  # a silent peer is noticed after ~100 step times, at least 0.5 s
+                path.peer_timeout_s = min(self.peer_timeout_s, max(0.5, 100 * per_step))
+            for k, h in enumerate(rows or ()):  # history rows streamed with the chunk replies
+                self.add_history(k, h)
             self.committed = n + m - 1
             self.rows.append((self.committed, 1, 0.0, 1.0))
             clock.advanced(self.committed)
@@ -367,19 +410,71 @@ class Schwarz:
         self.fetch_history()  # in process the rows are read at the end
         return path.stats()
 
+    # -- checkpoints and failures -------------------------------------------------------------------
+    def _write_checkpoint(self, out, rec: Recorder):
+        from pdfe.cases.loader import case_digest
+        from pdfe.coupling_manager import checkpoint as ckpt
+
+        def write(step: int) -> None:
+            self.fetch_history()
+            states = [ep.state_get(self._own_step(k, step)) for k, ep in enumerate(self.endpoints)]
+            meta = {"method": "schwarz", "mode": self.mode, "step": step, "case_digest": case_digest(self.case), "solvers": 2}
+            hist = [self.history_of(0), self.history_of(1)]
+            ckpt.save(out, ckpt.Checkpoint(meta, states, hist, rec.snaps, rec.actual, dict(self.vars), np.array(self.rows, dtype=float)))
+
+        return write
+
+    def resume_from(self, cp) -> None:
+        """Bring both solvers to the checkpoint's state and the manager to its iteration state."""
+        if cp.meta.get("mode") != self.mode:
+            raise CouplingError(f"the checkpoint was written in mode {cp.meta.get('mode')!r}, this run chooses {self.mode!r}: give the same options")
+        for k, ep in enumerate(self.endpoints):
+            ep.state_set(self._own_step(k, cp.step), cp.states[k])
+            self.histories[k] = [cp.histories[k]]
+            self.rows_fetched[k] = int(cp.histories[k]["step"][-1]) + 1
+            ep.take_rows()
+        self.vars = dict(cp.manager)
+        self.rows = [(int(a), int(b), float(c), float(d)) for a, b, c, d in cp.iterations]
+        self.committed = cp.step
+        self._resume = cp
+
+    def _settle(self, err: SolverFailure) -> dict:
+        """After a failure: fetch what every live solver committed; each solver's progress."""
+        self.drain()
+        report = {}
+        for k, ep in enumerate(self.endpoints):
+            gone = ep.alive() is not None or (err.solver == ep.name and err.code in ("died", "timeout"))
+            if not gone:
+                try:
+                    self.fetch_one(k, timeout_s=self.peer_timeout_s + 1.0)
+                except SolverFailure as e2:
+                    gone = True
+                    self.log.warning("could not read the history of %r after the failure: %s", ep.name, e2)
+            committed = self.rows_fetched[k] - 1
+            state = "failed" if err.solver == ep.name else ("lost" if gone else "stopped")
+            report[ep.name] = {"committed_step": committed, "status": state}
+        return report
+
+    def fetch_one(self, k: int, timeout_s: float) -> None:
+        ep = self.endpoints[k]
+        self.add_history(k, ep.probe_history(self.rows_fetched[k], timeout_s) if ep.transport == "zmq" else ep.probe_history(self.rows_fetched[k]))
+
     # -- the run -----------------------------------------------------------------------------------
-    def run(self, quiet: bool = True):
+    def run(self, quiet: bool = True, control: RunControl | None = None, out=None):
         """Integrate to t_end and return the :class:`~pdfe.coupling_manager.results.Result` (arrays
         and metrics in memory; ``status`` 'failed' with what both solvers committed if one fails)."""
         from pdfe.coupling_manager.metrics import result_from
 
         t0 = time.perf_counter()
         with LogCapture() as cap:
-            outcome = self.loop(quiet)
+            outcome = self.loop(quiet, control, out)
         return result_from(self.case, "schwarz", outcome, cap.text, time.perf_counter() - t0)
 
-    def loop(self, quiet: bool = True) -> RunOutcome:
-        """Integrate to t_end; a solver failure ends the run with what both committed kept."""
+    def loop(self, quiet: bool = True, control: RunControl | None = None, out=None) -> RunOutcome:
+        """Integrate to t_end; a failure or a stop request ends the run with what both solvers committed kept.
+
+        With ``out`` and solvers offering capability ``state``, ``control`` makes it write restart files there.
+        """
         case, f = self.case, self.ifc
         self.log.info(
             "Schwarz: FE %s (%d nodes, in %s, out %s), PD %s (%d nodes, in %s, out %s), mode %s, variant %s",
@@ -387,25 +482,34 @@ class Schwarz:
             self.mode, "jacobi (exact)" if self.mode == "peer" else case.schwarz.variant,
         )
         rec = Recorder(case, self.endpoints, [self.fe_info, self.pd_info])
+        if self._resume is not None:
+            rec.restore(self._resume.snaps, self._resume.snap_actual, self._resume.step)
+        if control is not None and out is not None and all("state" in ep.capabilities for ep in self.endpoints):
+            control.writer = self._write_checkpoint(out, rec)
         bar = Progress(case.n_steps, f"{case.name}/schwarz", quiet)
-        clock = StepClock(rec, case.n_steps, bar)
-        status, error, stats = "ok", None, {}
+        clock = StepClock(rec, case.n_steps, bar, control, first=self.committed)
+        status, error, stats, signum, solvers = "ok", None, {}, None, None
         t0 = time.perf_counter()
         try:
-            if self.mode == "peer":
-                stats = self._direct(clock)
-            elif self.mode == "window":
-                self._windows(clock)
-            else:
-                self._relay(clock)
+            if self._resume is None:
+                self.fetch_history()  # row 0, the initial state; later rows come with the replies
+            stats = {"peer": self._direct, "window": self._windows, "relay": self._relay}[self.mode](clock) or {}
+        except RunInterrupted as err:
+            status, error, signum = "interrupted", str(err), err.signum
         except SolverFailure as err:
             status, error = "failed", str(err)
             self.failed = err
             self.log.error("%s", error)
+            solvers = self._settle(err)
         finally:
             bar.close()
         loop_seconds = time.perf_counter() - t0
+        merged = self.merged_histories()
+        last = int(merged[1]["step"][-1]) if len(merged[1]["t"]) else 0
         iters = np.array([r[1] for r in self.rows]) if self.rows else np.zeros(1)
+        if solvers is None:
+            solvers = {ep.name: {"committed_step": self.rows_fetched[k] - 1, "status": "ok" if status == "ok" else status}
+                       for k, ep in enumerate(self.endpoints)}
         extra = {
             "loop_seconds": loop_seconds,
             "transport": self.fe.transport,
@@ -415,10 +519,11 @@ class Schwarz:
             "gamma2_layers": len(self.fe_info.layers[f.fe_in].nodes),
             "iterations_mean": float(iters.mean()),
             "iterations_max": int(iters.max()),
-            "last_committed_step": int(self.committed),
+            "last_committed_step": last,
+            "solvers": solvers,
             **stats,
         }
-        return RunOutcome(rec.collect(self.merged_histories()), status, error, extra, {"iterations.log": self.iteration_log()}, f.zone)
+        return RunOutcome(rec.collect(merged), status, error, extra, {"iterations.log": self.iteration_log()}, f.zone, signum)
 
     def iteration_log(self) -> str:
         """preCICE-like per-step iteration log (one row per time step; per chunk in peer mode)."""

@@ -2,7 +2,8 @@
 
 Subcommands: ``run`` (a case with one method), ``serve`` (one solver process), ``keys`` (CURVE
 key pairs for solvers started by hand), ``study`` / ``plot`` / ``report`` (the paper's studies).
-Exit codes: 0 success, 2 bad input (nothing written), 3 run failed (partial results written).
+Exit codes: 0 success, 2 bad input (nothing written), 3 run failed (partial results written),
+130 / 143 interrupted by SIGINT / SIGTERM (results and a restart file written).
 """
 
 from __future__ import annotations
@@ -30,6 +31,8 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fe", dest="fe_endpoint", default=None, help="Schwarz: connect to an FE solver already serving at this endpoint")
     p.add_argument("--pd", dest="pd_endpoint", default=None, help="Schwarz: connect to a PD solver already serving at this endpoint")
     p.add_argument("--keys", default=None, metavar="DIR", help="Schwarz: CURVE keys of 'pdfe keys DIR' for --fe/--pd solvers")
+    p.add_argument("--checkpoint-every", type=int, default=None, metavar="N", help="write a restart file every N steps (default: every minute)")
+    p.add_argument("--resume", type=Path, default=None, metavar="DIR", help="continue the interrupted or failed run of result directory DIR")
     p.add_argument(
         "--schwarz-mode", choices=("auto", "peer", "relay"), default="auto",
         help="Schwarz: 'peer' = explicit solvers exchange directly, 'relay' = the manager carries every iteration "
@@ -42,15 +45,25 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from pdfe.cases.loader import load_case
     from pdfe.coupling_manager.api import DEFAULT_METHOD, RunFailed, run
 
+    overwrite, resume = args.overwrite, None
+    if args.resume is not None:  # continue the run of a result directory, into that directory
+        from pdfe.coupling_manager.checkpoint import load as load_checkpoint
+
+        if args.case is not None or args.overrides:
+            raise ValueError("--resume DIR continues the run of DIR with DIR/case.toml: give no CASE and no --set")
+        if args.out is not None and Path(args.out).resolve() != Path(args.resume).resolve():
+            raise ValueError("--resume DIR writes into DIR: give no other --out")
+        args.case, args.out, overwrite, resume = str(args.resume), args.resume, True, args.resume
+        args.method = args.method or load_checkpoint(Path(args.resume)).meta["method"]
     case = load_case(args.case, args.overrides)
     method = args.method or DEFAULT_METHOD
     out = args.out or Path("results") / f"{case.name}-{method}"
     try:
         result = run(case, method, fe=args.fe_endpoint, pd=args.pd_endpoint, transport=args.transport, mode=args.schwarz_mode,
-                     keys=args.keys, out=out, overwrite=args.overwrite, quiet=args.quiet)
+                     keys=args.keys, out=out, overwrite=overwrite, quiet=args.quiet, checkpoint_every=args.checkpoint_every, resume=resume)
     except RunFailed as err:
-        print(f"pdfe run: run failed: {err}", file=sys.stderr)
-        return EXIT_RUN_FAILED
+        print(f"pdfe run: run {'interrupted' if err.signum else 'failed'}: {err}", file=sys.stderr)
+        return 128 + err.signum if err.signum else EXIT_RUN_FAILED
     shown = {k: v for k, v in result.metrics.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
     print(f"{case.name} / {method}: results in {out}")
     for k in sorted(shown):

@@ -63,6 +63,7 @@ class ZmqEndpoint:
         self.peer_public_key = ""
         self.run_seconds = 0.0  # direct data path: time inside 'run' requests, and waiting for the peer
         self.wait_seconds = 0.0
+        self._streamed: list[dict[str, np.ndarray]] = []  # history rows that came with commit/advance replies
 
     # -- transport ------------------------------------------------------------------------------
     def send(self, msg: m.Request, arrays: dict[str, np.ndarray] | None = None, step: int | None = None, it: int | None = None) -> None:
@@ -156,13 +157,25 @@ class ZmqEndpoint:
         self.send(m.AdvanceRequest(**self._s(), step=step, iter=it, outputs=outputs, commit_step=commit_step), inputs, step, it)
 
     def advance_recv(self, step: int, it: int) -> dict[str, np.ndarray]:
-        return self.recv(m.AdvanceReply)[1]
+        return self._keep_rows(self.recv(m.AdvanceReply)[1])
 
     def commit_send(self, step: int, it: int = 0) -> None:
         self.send(m.CommitRequest(**self._s(), step=step, iter=it), None, step, it or None)
 
     def commit_recv(self, step: int) -> None:
-        self.recv(m.StepReply)
+        self._keep_rows(self.recv(m.StepReply)[1])
+
+    def _keep_rows(self, arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Set aside the history rows a reply carries; return its other arrays."""
+        rows = split_rows(arrays)
+        if rows is not None:
+            self._streamed.append(rows)
+        return {k: v for k, v in arrays.items() if not k.startswith(m.HISTORY_PREFIX)}
+
+    def take_rows(self) -> list[dict[str, np.ndarray]]:
+        """The history rows streamed with replies since the last call."""
+        rows, self._streamed = self._streamed, []
+        return rows
 
     def checkpoint(self, step: int) -> None:
         self.request(m.CheckpointRequest(**self._s(), step=step), model=m.StepReply, step=step)
@@ -198,14 +211,17 @@ class ZmqEndpoint:
             {"weights": weights},
         )
 
-    def run_send(self, first_step: int, n_steps: int) -> None:
-        self.send(m.RunRequest(**self._s(), step=first_step, n_steps=n_steps), None, first_step, 1)
+    def run_send(self, first_step: int, n_steps: int, peer_timeout_s: float | None = None) -> None:
+        self.send(m.RunRequest(**self._s(), step=first_step, n_steps=n_steps, peer_timeout_s=peer_timeout_s), None, first_step, 1)
 
     def run_recv(self, timeout_s: float) -> tuple[m.RunReply, dict[str, np.ndarray]]:
         rep, arr = self.recv(m.RunReply, timeout_s)
         self.run_seconds += rep.seconds
         self.wait_seconds += rep.wait_seconds
-        return rep, _history(arr)
+        rows = split_rows(arr)
+        if rows is None:
+            raise SolverFailure(self.name, "run reply without the history rows of its steps", rep.step, 1, "run", "schema")
+        return rep, rows
 
 
 def _history(arr: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -213,6 +229,12 @@ def _history(arr: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     if "step" in out:
         out["step"] = out["step"].astype(np.int64)
     return out
+
+
+def split_rows(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray] | None:
+    """The history rows (``history/...`` arrays) of a reply, as a history dict, or None."""
+    rows = {k[len(m.HISTORY_PREFIX):]: v for k, v in arrays.items() if k.startswith(m.HISTORY_PREFIX)}
+    return _history(rows) if rows else None
 
 
 class ZmqDirectPath:
@@ -236,7 +258,7 @@ class ZmqDirectPath:
         """
         eps = (self.fe, self.pd)
         for ep in eps:
-            ep.run_send(first, n)
+            ep.run_send(first, n, self.peer_timeout_s)
         rows: list[dict | None] = [None, None]
         poller = zmq.Poller()
         for ep in eps:

@@ -182,6 +182,7 @@ class RunRequest(SessionRequest):
     op: Literal["run"] = "run"
     step: int = _f("the first step to compute: last committed + 1", ge=1, le=MAX_INDEX)
     n_steps: int = _f("number of steps", ge=1, le=10**9)
+    peer_timeout_s: float | None = _f("this run's wait bound for the peer's frame (s); default: peer_setup's", default=None, gt=0, le=PEER_TIMEOUT_MAX_S)
 
 
 REQUESTS: dict[str, type[Request]] = {
@@ -226,14 +227,20 @@ class HelloReply(Reply):
     peer_public_key: str = _f("the solver's CURVE public key for the direct data path; '' without CURVE", default="")
 
 
+#: prefix of the history-row arrays that commit, advance (with commit_step) and run replies carry
+HISTORY_PREFIX = "history/"
+
+
 class AdvanceReply(Reply):
-    """Arrays: the requested output layers' trial values, named after them, [n_layer, dim] (m)."""
+    """Arrays: the requested output layers' trial values, named after them, [n_layer, dim] (m);
+    with commit_step also the committed step's history row (arrays ``history/step`` ... ``history/strain``)."""
 
     step: int = _f("the trial step computed")
 
 
 class StepReply(Reply):
-    """Reply of commit, rollback, checkpoint, restore and state_set."""
+    """Reply of commit, rollback, checkpoint, restore and state_set; commit's carries the committed
+    step's history row (arrays ``history/step`` ... ``history/strain``)."""
 
     step: int = _f("the last committed step after the operation", ge=0)
     t: float = _f("its time (s)")
@@ -274,7 +281,7 @@ class PeerBindReply(Reply):
 
 
 class RunReply(Reply):
-    """Arrays: the history rows of the steps committed by this run (as the history reply)."""
+    """Arrays: the history rows of the steps committed by this run (``history/step`` ... ``history/strain``)."""
 
     step: int = _f("the last committed step", ge=0)
     t: float = _f("its time (s)")

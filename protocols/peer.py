@@ -111,12 +111,16 @@ class PeerLink:
 
     def configure(self, shape_out: tuple[int, int], shape_in: tuple[int, int], timeout_s: float) -> None:
         """Frame sizes (own send layer, peer's send layer: [n_nodes, dim]) and the wait bound (s)."""
+        self.set_timeout(timeout_s)
+        self.shape_in = (int(shape_in[0]), int(shape_in[1]))
+        self._buf = np.empty(1 + shape_out[0] * shape_out[1])
+
+    def set_timeout(self, timeout_s: float) -> None:
+        """Longest wait (s) for the peer to take or send a frame."""
         self.timeout_s = float(timeout_s)
         ms = max(1, int(self.timeout_s * 1000))
         self.sock.setsockopt(zmq.RCVTIMEO, ms)
         self.sock.setsockopt(zmq.SNDTIMEO, ms)
-        self.shape_in = (int(shape_in[0]), int(shape_in[1]))
-        self._buf = np.empty(1 + shape_out[0] * shape_out[1])
 
     @property
     def ready(self) -> bool:

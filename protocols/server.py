@@ -324,8 +324,10 @@ class SolverServer:
                 raise _Fail("out_of_order_step", f"advance step {req.step} with commit_step {req.commit_step}, but the last committed step is {self.committed}")
         else:
             self._expect(req.step, "advance")
+        rows = {}
         if req.commit_step is not None:
             s.commit()
+            rows = self._rows(req.commit_step)
         for name, vals in arrays.items():
             s.set_interface(name, vals)
         s.step()
@@ -334,16 +336,20 @@ class SolverServer:
             if not np.all(np.isfinite(vals)):
                 s.rollback()
                 raise RuntimeError(f"non-finite displacements on layer {name!r} in the trial of step {req.step}: the step is unstable")
-        return encode(m.AdvanceReply(id=req.id, step=req.step), out)
+        return encode(m.AdvanceReply(id=req.id, step=req.step), {**out, **rows})
+
+    def _rows(self, first: int) -> dict[str, np.ndarray]:
+        """History rows from step ``first`` on, as the arrays replies carry them."""
+        return {m.HISTORY_PREFIX + k: np.asarray(v, dtype=F64) for k, v in self.solver.probe_history(first).items()}
 
     def _op_commit(self, req: m.CommitRequest, arrays, sess) -> list:
         self._expect(req.step, "commit")
         self.solver.commit()
-        return self._step_reply(req.id)
+        return self._step_reply(req.id, self._rows(req.step))
 
-    def _step_reply(self, req_id: int) -> list:
+    def _step_reply(self, req_id: int, arrays: dict | None = None) -> list:
         n = self.committed
-        return encode(m.StepReply(id=req_id, step=n, t=float(n * self.info.dt)))
+        return encode(m.StepReply(id=req_id, step=n, t=float(n * self.info.dt)), arrays)
 
     def _op_rollback(self, req: m.RollbackRequest, arrays, sess) -> list:
         self._expect(req.step, "rollback")
@@ -479,6 +485,7 @@ class SolverServer:
         if not np.all(np.isfinite(w)):
             raise _Fail("non_finite", "peer_setup weights must be finite")
         self._peer_cfg = (req.send_layer, req.recv_layer, np.array(w))
+        self._peer_timeout_s = req.peer_timeout_s
         self.peer.configure((len(info.layers[req.send_layer].nodes), info.dim), (n_peer, info.dim), req.peer_timeout_s)
         return encode(m.EmptyReply(id=req.id))
 
@@ -492,14 +499,14 @@ class SolverServer:
         send, recv, w = self._peer_cfg
         t0 = time.perf_counter()
         p.wait = 0.0
+        p.set_timeout(req.peer_timeout_s or self._peer_timeout_s)
         p.drive(exchange_steps(self.solver, send, recv, w, req.step, req.n_steps))
         u = self.solver.fields()["u"]
         if not np.all(np.isfinite(u)):
             raise RuntimeError(f"non-finite displacements after step {self.committed}: the run is unstable")
         seconds = time.perf_counter() - t0
         n = self.committed
-        hist = {k: np.asarray(v, dtype=F64) for k, v in self.solver.probe_history(req.step).items()}
-        return encode(m.RunReply(id=req.id, step=n, t=float(n * self.info.dt), seconds=seconds, wait_seconds=p.wait), hist)
+        return encode(m.RunReply(id=req.id, step=n, t=float(n * self.info.dt), seconds=seconds, wait_seconds=p.wait), self._rows(req.step))
 
 
 def _request_digest(header: dict, arrays: dict[str, np.ndarray]) -> bytes:

@@ -62,11 +62,16 @@ class State:
 
 
 class History:
-    """Per-commit record of probe displacements (m) and energies (J), grown by doubling."""
+    """Per-commit record of probe displacements (m) and energies (J), grown by doubling.
+
+    Row r records step r: a history that starts at a restart step ``first_step`` holds rows
+    ``first_step, first_step + 1, ...`` only.
+    """
 
     _FIELDS = ("_step", "_t", "_u", "_kin", "_strain")
 
-    def __init__(self, n_probes: int, capacity: int = 1024):
+    def __init__(self, n_probes: int, capacity: int = 1024, first_step: int = 0):
+        self.first_step = first_step
         self._n = 0
         self._step = np.empty(capacity, dtype=np.int64)
         self._t = np.empty(capacity)
@@ -100,12 +105,12 @@ class History:
             setattr(self, name, arr)
 
     def truncate(self, rows: int) -> None:
-        """Forget every row from ``rows`` on."""
-        self._n = min(self._n, rows)
+        """Forget every row from row (step) ``rows`` on."""
+        self._n = min(self._n, max(rows - self.first_step, 0))
 
     def since(self, first_row: int = 0) -> dict[str, np.ndarray]:
-        """Rows from ``first_row`` on, as copies: step, t, probes, kinetic, strain."""
-        s = slice(first_row, self._n)
+        """Rows from row (step) ``first_row`` on, as copies: step, t, probes, kinetic, strain."""
+        s = slice(max(first_row - self.first_step, 0), self._n)
         return {
             "step": self._step[s].copy(),
             "t": self._t[s].copy(),
@@ -115,7 +120,8 @@ class History:
         }
 
     def __len__(self) -> int:
-        return self._n
+        """Index of the next row: the first step plus the rows held."""
+        return self.first_step + self._n
 
 
 def node_dofs(nodes: np.ndarray, dim: int) -> np.ndarray:
@@ -426,6 +432,6 @@ class LumpedLinearSolver(Solver, Checkpointing):
         self._presc_vals[:] = state["prescribed"]
         self.step_index = int(step)
         self.t = self.step_index * self.dt
-        self.history = History(self.probes.size)
+        self.history = History(self.probes.size, first_step=self.step_index)
         self._record()
         self._checkpoint = None
