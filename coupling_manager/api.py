@@ -100,6 +100,7 @@ def run(
     pin_cpus: dict[str, int] | None = None,
     checkpoint_every: int | None = None,
     resume: str | Path | None = None,
+    kinds: dict[str, str] | None = None,
 ) -> Result:
     """Run ``case`` (a :class:`~pdfe.cases.schema.Case`, a built-in name or a TOML path) with ``method``.
 
@@ -107,7 +108,8 @@ def run(
     or ``schwarz`` (default). For Schwarz, ``fe`` / ``pd`` may be Solver objects, endpoints, or
     endpoint strings of solvers started elsewhere (``tcp://host:port``; ``keys`` the directory of
     ``pdfe keys``); the others are launched as processes (``transport='zmq'``) or built in this
-    process (``'inproc'``). ``mode``: 'auto', 'peer', 'relay' (see :class:`Schwarz`).
+    process (``'inproc'``); ``kinds`` names the registered solver kinds to launch for them
+    (default ``{"fe": "fe", "pd": "pd"}``). ``mode``: 'auto', 'peer', 'relay' (see :class:`Schwarz`).
 
     Returns the :class:`Result` (arrays and metrics in memory). With ``out`` the result directory
     is checked before anything is computed and written at the end (``overwrite`` replaces an
@@ -129,7 +131,7 @@ def run(
         _log_case(case, method)
         cp = _load_resume(resume, case, method)
         if method == "schwarz":
-            outcome = _run_schwarz(case, fe, pd, transport, mode, keys, quiet, peer_timeout_s, pin_cpus, control, output, cp)
+            outcome = _run_schwarz(case, fe, pd, transport, mode, keys, quiet, peer_timeout_s, pin_cpus, control, output, cp, kinds)
         else:
             solver = build_solver(method, case, "reference")  # input errors raise here, before any write
             info = solver.describe()
@@ -193,16 +195,21 @@ def _log_case(case: Case, method: str) -> None:
 
 
 def _run_schwarz(case: Case, fe, pd, transport: str, mode: str, keys, quiet: bool, peer_timeout_s: float, pin,
-                 control: RunControl, output: _Output, cp: ckpt.Checkpoint | None) -> RunOutcome:
+                 control: RunControl, output: _Output, cp: ckpt.Checkpoint | None, kinds: dict[str, str] | None) -> RunOutcome:
     schwarz_layout(case)  # a bad layout is an input error: say so here, not from a child process
+    kinds = {"fe": "fe", "pd": "pd", **(kinds or {})}
+    for role in kinds:
+        if role not in ("fe", "pd"):
+            raise ValueError(f"kinds: {role!r} is not a Schwarz subdomain; valid: 'fe', 'pd'")
+        check_method(kinds[role], f"kinds[{role!r}]")
     out = _CheckpointDir(output) if output.path is not None else None
     if transport == "inproc" and fe is None and pd is None:
-        fe, pd = build_solver("fe", case, "schwarz"), build_solver("pd", case, "schwarz")
+        fe, pd = build_solver(kinds["fe"], case, "schwarz"), build_solver(kinds["pd"], case, "schwarz")
         coupling = Schwarz(fe, pd, case, mode=mode, log=log)
         if cp is not None:
             coupling.resume_from(cp)
         return coupling.loop(quiet, control, out)
-    with solver_processes(case, fe, pd, keys, pin) as (fe_ep, pd_ep, launched):
+    with solver_processes(case, fe, pd, keys, pin, kinds) as (fe_ep, pd_ep, launched):
         t_setup = time.perf_counter()
         coupling = Schwarz(fe_ep, pd_ep, case, mode=mode, log=log, local=len(launched) == 2, peer_timeout_s=peer_timeout_s)
         if cp is not None:
@@ -221,7 +228,8 @@ class _Launched(list):
 
 
 @contextlib.contextmanager
-def solver_processes(case: Case, fe, pd, keys, pin: dict[str, int] | None = None) -> Iterator[tuple[Endpoint, Endpoint, _Launched]]:
+def solver_processes(case: Case, fe, pd, keys, pin: dict[str, int] | None = None,
+                     kinds: dict[str, str] | None = None) -> Iterator[tuple[Endpoint, Endpoint, _Launched]]:
     """Endpoints for the FE and PD solvers of a Schwarz run: given ones, connected ones (endpoint
     strings) and launched ones (the rest). On exit launched solvers are shut down (a failed one
     killed), connected ones get ``bye``, and the private run directory is removed."""
@@ -242,7 +250,7 @@ def solver_processes(case: Case, fe, pd, keys, pin: dict[str, int] | None = None
                 eps[kind] = given
         for kind in ("fe", "pd"):  # start both before waiting for either: their imports overlap
             if kind not in eps:
-                launched.append(start_solver(kind, workdir / "case.toml", kind, workdir, client, cpu=(pin or {}).get(kind)))
+                launched.append(start_solver((kinds or {}).get(kind, kind), workdir / "case.toml", kind, workdir, client, cpu=(pin or {}).get(kind)))
         try:
             for la in launched:
                 wait_ready(la)

@@ -157,6 +157,7 @@ class Schwarz:
         self.committed = 0
         self.failed: SolverFailure | None = None
         self.vars: dict[str, np.ndarray] = {}  # the iteration's state between steps (a checkpoint keeps it)
+        self._peer_wait = peer_timeout_s
         self._resume = None
 
     def _choose_mode(self, mode: str, fcaps: frozenset[str], pcaps: frozenset[str]) -> str:
@@ -399,7 +400,7 @@ class Schwarz:
             dt_wall = time.perf_counter() - t0
             per_step = dt_wall / m if per_step is None else 0.7 * per_step + 0.3 * dt_wall / m
             if hasattr(path, "peer_timeout_s"):  # a silent peer is noticed after ~100 step times, at least 0.5 s
-                path.peer_timeout_s = min(self.peer_timeout_s, max(0.5, 100 * per_step))
+                path.peer_timeout_s = self._peer_wait = min(self.peer_timeout_s, max(0.5, 100 * per_step))
             for k, h in enumerate(rows or ()):  # history rows streamed with the chunk replies
                 self.add_history(k, h)
             self.committed = n + m - 1
@@ -441,18 +442,28 @@ class Schwarz:
     def _settle(self, err: SolverFailure) -> dict:
         """After a failure: fetch what every live solver committed; each solver's progress."""
         self.drain()
+        wait = self._peer_wait + 1.0  # a live solver may first have to give up waiting for its dead peer
+        gone = []
+        for k, ep in enumerate(self.endpoints):
+            lost = ep.alive() is not None or (err.solver == ep.name and err.code in ("died", "timeout"))
+            if not lost:
+                try:
+                    self.fetch_one(k, timeout_s=wait)
+                except SolverFailure as e2:
+                    lost = True
+                    self.log.warning("could not read the history of %r after the failure: %s", ep.name, e2)
+            gone.append(lost)
+        if self.mode == "peer":  # a lost solver's rows, as its live peer received them with its frames
+            for k in (0, 1):
+                if gone[k] and not gone[1 - k]:
+                    try:
+                        self.add_history(k, self.endpoints[1 - k].probe_history(self.rows_fetched[k], wait, peer=True))
+                    except SolverFailure as e2:
+                        self.log.warning("could not read %r's rows from its peer: %s", self.endpoints[k].name, e2)
         report = {}
         for k, ep in enumerate(self.endpoints):
-            gone = ep.alive() is not None or (err.solver == ep.name and err.code in ("died", "timeout"))
-            if not gone:
-                try:
-                    self.fetch_one(k, timeout_s=self.peer_timeout_s + 1.0)
-                except SolverFailure as e2:
-                    gone = True
-                    self.log.warning("could not read the history of %r after the failure: %s", ep.name, e2)
-            committed = self.rows_fetched[k] - 1
-            state = "failed" if err.solver == ep.name else ("lost" if gone else "stopped")
-            report[ep.name] = {"committed_step": committed, "status": state}
+            state = "failed" if err.solver == ep.name else ("lost" if gone[k] else "stopped")
+            report[ep.name] = {"committed_step": self.rows_fetched[k] - 1, "status": state}
         return report
 
     def fetch_one(self, k: int, timeout_s: float) -> None:
@@ -497,10 +508,14 @@ class Schwarz:
         except RunInterrupted as err:
             status, error, signum = "interrupted", str(err), err.signum
         except SolverFailure as err:
+            self.log.error("%s", err)
+            solvers = self._settle(err)
+            mine = solvers.get(err.solver)
+            if mine is not None:  # the step it did not commit (a chunk's or a piggy-backed commit's, not the request's)
+                err = err.at_step(max(mine["committed_step"], min(s["committed_step"] for s in solvers.values())) + 1)
             status, error = "failed", str(err)
             self.failed = err
-            self.log.error("%s", error)
-            solvers = self._settle(err)
+            solvers.setdefault(err.solver, {})["error"] = err.reason
         finally:
             bar.close()
         loop_seconds = time.perf_counter() - t0

@@ -31,6 +31,8 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fe", dest="fe_endpoint", default=None, help="Schwarz: connect to an FE solver already serving at this endpoint")
     p.add_argument("--pd", dest="pd_endpoint", default=None, help="Schwarz: connect to a PD solver already serving at this endpoint")
     p.add_argument("--keys", default=None, metavar="DIR", help="Schwarz: CURVE keys of 'pdfe keys DIR' for --fe/--pd solvers")
+    p.add_argument("--fe-kind", default="fe", help="Schwarz: the registered solver kind to launch for the FE subdomain")
+    p.add_argument("--pd-kind", default="pd", help="Schwarz: the registered solver kind to launch for the PD subdomain")
     p.add_argument("--checkpoint-every", type=int, default=None, metavar="N", help="write a restart file every N steps (default: every minute)")
     p.add_argument("--resume", type=Path, default=None, metavar="DIR", help="continue the interrupted or failed run of result directory DIR")
     p.add_argument(
@@ -60,7 +62,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     out = args.out or Path("results") / f"{case.name}-{method}"
     try:
         result = run(case, method, fe=args.fe_endpoint, pd=args.pd_endpoint, transport=args.transport, mode=args.schwarz_mode,
-                     keys=args.keys, out=out, overwrite=overwrite, quiet=args.quiet, checkpoint_every=args.checkpoint_every, resume=resume)
+                     keys=args.keys, out=out, overwrite=overwrite, quiet=args.quiet, checkpoint_every=args.checkpoint_every, resume=resume,
+                     kinds={"fe": args.fe_kind, "pd": args.pd_kind})
     except RunFailed as err:
         print(f"pdfe run: run {'interrupted' if err.signum else 'failed'}: {err}", file=sys.stderr)
         return 128 + err.signum if err.signum else EXIT_RUN_FAILED

@@ -36,6 +36,11 @@ class SolverFailure(RuntimeError):
         during = f" during {op!r}" if op else ""
         super().__init__(f"solver {solver!r}{where}{during}: {message}")
         self.solver, self.step, self.iteration, self.op, self.code, self.committed = solver, step, iteration, op, code, committed
+        self.reason = message
+
+    def at_step(self, step: int) -> SolverFailure:
+        """The same failure, located at ``step`` (when the solver's progress says where it stopped)."""
+        return SolverFailure(self.solver, self.reason, step, self.iteration, self.op, self.code, self.committed)
 
 
 class ZmqEndpoint:
@@ -75,9 +80,14 @@ class ZmqEndpoint:
         self._waiting = (msg.id, msg.op, step, it)
 
     def alive(self) -> str | None:
-        """None while the solver's process runs (or is not ours to watch), else how it ended."""
-        if self.process is not None and self.process.poll() is not None:
-            return f"process exited with code {self.process.returncode}"
+        """None while the solver's process runs (or is not ours to watch), else how it ended or froze."""
+        if self.process is None:
+            return None
+        if self.process.poll() is not None:
+            code = self.process.returncode
+            return f"process exited with code {code}" + (f" (killed by {_signal_name(-code)})" if code < 0 else "")
+        if _process_state(self.process.pid) in ("T", "t"):
+            return "process is stopped (SIGSTOP or a debugger): it cannot answer"
         return None
 
     def recv(self, model: type[m.Reply], timeout_s: float | None = None) -> tuple[Any, dict[str, np.ndarray]]:
@@ -193,8 +203,10 @@ class ZmqEndpoint:
     def fields(self) -> dict[str, np.ndarray]:
         return {k: v.copy() for k, v in self.request(m.FieldsRequest(**self._s()), model=m.FieldsReply)[1].items()}
 
-    def probe_history(self, first_row: int = 0, timeout_s: float | None = None) -> dict[str, np.ndarray]:
-        _, arr = self.request(m.HistoryRequest(**self._s(), first_row=first_row), model=m.HistoryReply, timeout_s=timeout_s)
+    def probe_history(self, first_row: int = 0, timeout_s: float | None = None, peer: bool = False) -> dict[str, np.ndarray]:
+        """History rows from step ``first_row`` on (``peer``: the direct-path peer's, as this solver received them)."""
+        _, arr = self.request(m.HistoryRequest(**self._s(), first_row=first_row, peer=peer), model=m.HistoryReply,
+                              timeout_s=timeout_s, step=first_row)
         return _history(arr)
 
     # -- direct data path ------------------------------------------------------------------------
@@ -205,9 +217,11 @@ class ZmqEndpoint:
     def peer_connect(self, endpoint: str, public_key: str) -> None:
         self.request(m.PeerConnectRequest(**self._s(), endpoint=endpoint, public_key=public_key))
 
-    def peer_setup(self, send_layer: str, recv_layer: str, weights: np.ndarray, peer_shape: tuple[int, int], peer_timeout_s: float) -> None:
+    def peer_setup(self, send_layer: str, recv_layer: str, weights: np.ndarray, peer_shape: tuple[int, int], peer_probes: int,
+                   peer_timeout_s: float) -> None:
         self.request(
-            m.PeerSetupRequest(**self._s(), send_layer=send_layer, recv_layer=recv_layer, peer_shape=list(peer_shape), peer_timeout_s=peer_timeout_s),
+            m.PeerSetupRequest(**self._s(), send_layer=send_layer, recv_layer=recv_layer, peer_shape=list(peer_shape),
+                               peer_probes=peer_probes, peer_timeout_s=peer_timeout_s),
             {"weights": weights},
         )
 
@@ -222,6 +236,24 @@ class ZmqEndpoint:
         if rows is None:
             raise SolverFailure(self.name, "run reply without the history rows of its steps", rep.step, 1, "run", "schema")
         return rep, rows
+
+
+def _process_state(pid: int) -> str:
+    """The state letter of a process in /proc (R, S, D, T, Z, ...); '' if unknown."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return ""
+
+
+def _signal_name(num: int) -> str:
+    import signal
+
+    try:
+        return signal.Signals(num).name
+    except ValueError:
+        return f"signal {num}"
 
 
 def _history(arr: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -245,8 +277,8 @@ class ZmqDirectPath:
         self.fe, self.pd = fe, pd
         endpoint, key = pd.peer_bind(local, fe.peer_public_key)
         fe.peer_connect(endpoint, key)
-        fe.peer_setup(*fe_cfg, peer_timeout_s)
-        pd.peer_setup(*pd_cfg, peer_timeout_s)
+        fe.peer_setup(*fe_cfg, pd.info.n_probes, peer_timeout_s)
+        pd.peer_setup(*pd_cfg, fe.info.n_probes, peer_timeout_s)
         self.endpoint = endpoint
         self.peer_timeout_s = peer_timeout_s
 
@@ -272,12 +304,13 @@ class ZmqDirectPath:
                     try:
                         rows[k] = ep.run_recv(1.0)[1]
                     except SolverFailure as err:
+                        at = err.committed + 1 if err.committed is not None and err.committed >= 0 else first
                         if err.code in ("peer_timeout", "peer_error"):  # the other solver went silent: blame it
                             other = eps[1 - k]
                             what = other.alive() or "stopped answering (hung?)"
-                            raise SolverFailure(other.name, f"{what}: its peer {ep.name!r} reports: {err}", first, 1, "run",
+                            raise SolverFailure(other.name, f"{what}; its peer {ep.name!r} reports: {err.reason}", at, 1, "run",
                                                 "died" if other.alive() else "timeout") from err
-                        raise
+                        raise err.at_step(at) from None
             for k, ep in enumerate(eps):
                 dead = ep.alive() if rows[k] is None else None
                 if dead:

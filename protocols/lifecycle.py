@@ -106,6 +106,7 @@ class SolverInfo(BaseModel):
             "the Schwarz fixed point"
         )
     )
+    n_probes: int = Field(0, ge=0, le=1024, description="columns of the history's probes (one per observed dof)")
     config_digest: str = Field("", description="sha256 (hex) of the solver's resolved configuration; '' if none")
     coupling_zone: tuple[float, float] | None = Field(
         None, description="monolithic coupled solvers: the x range (m) of their coupling zone"
@@ -184,6 +185,12 @@ class Solver(abc.ABC):
     def committed_step(self) -> int:
         """Index n of the last committed step (default: from :meth:`describe`; override when cheaper)."""
         return self.describe().step_index
+
+    def last_row(self) -> np.ndarray:
+        """The history row of the last committed step: ``[step, t, kinetic, strain, probes...]``
+        (default: from :meth:`probe_history`; override when cheaper)."""
+        h = self.probe_history(self.committed_step())
+        return np.concatenate([[h["step"][-1], h["t"][-1], h["kinetic"][-1], h["strain"][-1]], h["probes"][-1]]).astype(float)
 
     @property
     def trial_pending(self) -> bool:

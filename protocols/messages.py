@@ -141,7 +141,8 @@ class HistoryRequest(SessionRequest):
     """Rows of the per-commit probe/energy record from ``first_row`` on."""
 
     op: Literal["history"] = "history"
-    first_row: int = _f("first row to send (row 0 = the initial state)", ge=0, le=MAX_INDEX)
+    first_row: int = _f("first row to send (row r records step r; row 0 = the initial state)", ge=0, le=MAX_INDEX)
+    peer: bool = _f("the direct-path peer's rows as this solver received them with its frames, instead of its own", default=False)
 
 
 class ShutdownRequest(SessionRequest):
@@ -173,6 +174,7 @@ class PeerSetupRequest(SessionRequest):
     send_layer: Name = _f("the output layer sent to the peer each step", min_length=1, max_length=MAX_NAME)
     recv_layer: Name = _f("the input layer set from the peer's values each step", min_length=1, max_length=MAX_NAME)
     peer_shape: list[int] = _f("shape [n_nodes, dim] of the peer's send layer values", min_length=2, max_length=2)
+    peer_probes: int = _f("the peer's n_probes: its frames carry a history row of 4 + peer_probes numbers", ge=0, le=1024)
     peer_timeout_s: float = _f("longest wait for the peer's frame (s)", gt=0, le=PEER_TIMEOUT_MAX_S)
 
 

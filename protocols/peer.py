@@ -98,22 +98,30 @@ def run_pair(a: Generator[Event, np.ndarray | None, None], b: Generator[Event, n
 
 
 class PeerLink:
-    """One solver's end of the direct data path over a ZeroMQ PAIR socket: one float64 frame
-    ``[step, values...]`` each way per step."""
+    """One solver's end of the direct data path over a ZeroMQ PAIR socket: one float64 frame each
+    way per step, ``[step, values..., row...]``: the layer's values for ``step`` and the sender's
+    history row of its last committed step (``[step, t, kinetic, strain, probes...]``), so each
+    solver holds the other's record up to the step before its last frame (nothing committed is
+    lost when one of them dies)."""
 
     def __init__(self, sock: zmq.Socket):
         self.sock = sock
         self.sock.setsockopt(zmq.LINGER, 0)
         self.timeout_s = 5.0
         self.shape_in: tuple[int, int] | None = None
+        self.peer_probes = 0
         self._buf = np.empty(1)
+        self._n_out = 0
         self.wait = 0.0  # seconds spent blocked in receive (exposed latency)
+        self.peer_rows: list[np.ndarray] = []  # the peer's history rows, as received
 
-    def configure(self, shape_out: tuple[int, int], shape_in: tuple[int, int], timeout_s: float) -> None:
-        """Frame sizes (own send layer, peer's send layer: [n_nodes, dim]) and the wait bound (s)."""
+    def configure(self, shape_out: tuple[int, int], shape_in: tuple[int, int], own_probes: int, peer_probes: int, timeout_s: float) -> None:
+        """Frame sizes (own send layer, peer's send layer: [n_nodes, dim]; probe counts) and the wait bound (s)."""
         self.set_timeout(timeout_s)
         self.shape_in = (int(shape_in[0]), int(shape_in[1]))
-        self._buf = np.empty(1 + shape_out[0] * shape_out[1])
+        self.peer_probes = int(peer_probes)
+        self._n_out = shape_out[0] * shape_out[1]
+        self._buf = np.empty(1 + self._n_out + 4 + own_probes)
 
     def set_timeout(self, timeout_s: float) -> None:
         """Longest wait (s) for the peer to take or send a frame."""
@@ -127,18 +135,19 @@ class PeerLink:
         """True once :meth:`configure` was called."""
         return self.shape_in is not None
 
-    def send(self, step: int, values: np.ndarray) -> None:
-        """Send this step's output-layer values."""
+    def send(self, step: int, values: np.ndarray, row: np.ndarray) -> None:
+        """Send this step's output-layer values and the last committed history row."""
         buf = self._buf
         buf[0] = step
-        buf[1:] = np.asarray(values).reshape(-1)
+        buf[1 : 1 + self._n_out] = np.asarray(values).reshape(-1)
+        buf[1 + self._n_out :] = row
         try:
             self.sock.send(buf, copy=True)
         except zmq.Again:
             raise PeerFailure("peer_timeout", f"peer took no frame for {self.timeout_s:g} s at step {step}") from None
 
     def recv(self, step: int) -> np.ndarray:
-        """The peer's output values for ``step``, ``[n_peer_out, dim]`` (checked before use)."""
+        """The peer's output values for ``step``, ``[n_peer_out, dim]`` (checked before use); its row is kept."""
         t0 = time.perf_counter()
         try:
             msg = self.sock.recv(copy=True)
@@ -148,22 +157,31 @@ class PeerLink:
             self.wait += time.perf_counter() - t0
         got = np.frombuffer(msg, dtype=F64)
         n_in = self.shape_in[0] * self.shape_in[1]
-        if got.size != n_in + 1 or got[0] != step or not np.all(np.isfinite(got)):
+        if got.size != n_in + 5 + self.peer_probes or got[0] != step or not np.all(np.isfinite(got)):
             raise PeerFailure(
-                "bad_frame",
-                f"peer frame for step {got[0] if got.size else '?'} with {got.size - 1} values; expected step {step} "
-                f"with {n_in} finite values",
+                "peer_error",
+                f"peer frame for step {got[0] if got.size else '?'} with {got.size} numbers; expected step {step} "
+                f"with {n_in + 5 + self.peer_probes} finite numbers (step, {n_in} values, a history row of {4 + self.peer_probes})",
             )
-        return got[1:].reshape(self.shape_in)
+        row = got[1 + n_in :]
+        if not self.peer_rows or row[0] > self.peer_rows[-1][0]:
+            self.peer_rows.append(row.copy())
+        return got[1 : 1 + n_in].reshape(self.shape_in)
 
-    def drive(self, gen: Generator[Event, np.ndarray | None, None]) -> None:
-        """Run one :func:`exchange_steps` loop against the peer at the other end of the socket."""
+    def peer_history(self, first_row: int) -> dict[str, np.ndarray]:
+        """The peer's history rows from step ``first_row`` on, as ``probe_history`` gives them."""
+        rows = np.array([r for r in self.peer_rows if r[0] >= first_row]).reshape(-1, 4 + self.peer_probes)
+        return {"step": rows[:, 0].astype(np.int64), "t": rows[:, 1], "probes": rows[:, 4:], "kinetic": rows[:, 2], "strain": rows[:, 3]}
+
+    def drive(self, gen: Generator[Event, np.ndarray | None, None], last_row) -> None:
+        """Run one :func:`exchange_steps` loop against the peer at the other end of the socket;
+        ``last_row()`` gives the solver's last committed history row for each frame."""
         event = next(gen)
         while True:
             kind, step, values = event
             try:
                 if kind == SEND:
-                    self.send(step, values)
+                    self.send(step, values, last_row())
                     event = gen.send(None)
                 else:
                     event = gen.send(self.recv(step))

@@ -411,7 +411,12 @@ class SolverServer:
         return encode(m.EnergiesReply(id=req.id, step=self.committed, energies=self.solver.energies()))
 
     def _op_history(self, req: m.HistoryRequest, arrays, sess) -> list:
-        h = self.solver.probe_history(req.first_row)
+        if req.peer:
+            if self.peer is None or not self.peer.ready:
+                raise _Fail("call_order", "history with peer = true needs the direct data path (peer_setup) first")
+            h = self.peer.peer_history(req.first_row)
+        else:
+            h = self.solver.probe_history(req.first_row)
         return encode(m.HistoryReply(id=req.id, step=self.committed), {k: np.asarray(v, dtype=F64) for k, v in h.items()})
 
     # -- the direct data path (capability peer-explicit) --------------------------------------
@@ -486,7 +491,7 @@ class SolverServer:
             raise _Fail("non_finite", "peer_setup weights must be finite")
         self._peer_cfg = (req.send_layer, req.recv_layer, np.array(w))
         self._peer_timeout_s = req.peer_timeout_s
-        self.peer.configure((len(info.layers[req.send_layer].nodes), info.dim), (n_peer, info.dim), req.peer_timeout_s)
+        self.peer.configure((len(info.layers[req.send_layer].nodes), info.dim), (n_peer, info.dim), info.n_probes, req.peer_probes, req.peer_timeout_s)
         return encode(m.EmptyReply(id=req.id))
 
     def _op_run(self, req: m.RunRequest, arrays, sess) -> list:
@@ -500,7 +505,7 @@ class SolverServer:
         t0 = time.perf_counter()
         p.wait = 0.0
         p.set_timeout(req.peer_timeout_s or self._peer_timeout_s)
-        p.drive(exchange_steps(self.solver, send, recv, w, req.step, req.n_steps))
+        p.drive(exchange_steps(self.solver, send, recv, w, req.step, req.n_steps), self.solver.last_row)
         u = self.solver.fields()["u"]
         if not np.all(np.isfinite(u)):
             raise RuntimeError(f"non-finite displacements after step {self.committed}: the run is unstable")

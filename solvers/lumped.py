@@ -123,6 +123,13 @@ class History:
         """Index of the next row: the first step plus the rows held."""
         return self.first_step + self._n
 
+    def last(self, out: np.ndarray) -> np.ndarray:
+        """The last row into ``out``: [step, t, kinetic, strain, probes...]."""
+        i = self._n - 1
+        out[0], out[1], out[2], out[3] = self._step[i], self._t[i], self._kin[i], self._strain[i]
+        out[4:] = self._u[i]
+        return out
+
 
 def node_dofs(nodes: np.ndarray, dim: int) -> np.ndarray:
     """Dof indices (node-major) of ``nodes``: node * dim + c for c = 0..dim-1."""
@@ -198,6 +205,7 @@ class LumpedLinearSolver(Solver, Checkpointing):
         self.dt_critical = self._critical_dt() if dt_critical is None else float(dt_critical)
         self._init_state(u0, v0)
         self.probes = np.asarray(probes or [], dtype=np.int64)
+        self._row = np.empty(4 + self.probes.size)
         self.history = History(self.probes.size)
         self._record()
         self.subdomains = {
@@ -318,6 +326,7 @@ class LumpedLinearSolver(Solver, Checkpointing):
             step_index=self.step_index,
             t=self.t,
             explicit_interface=self.explicit and self._outputs_free,
+            n_probes=int(self.probes.size),
             config_digest=self.config_digest,
             coupling_zone=self.coupling_zone,
         )
@@ -361,6 +370,9 @@ class LumpedLinearSolver(Solver, Checkpointing):
 
     def committed_step(self) -> int:
         return self.step_index
+
+    def last_row(self) -> np.ndarray:
+        return self.history.last(self._row)
 
     def _record(self) -> None:
         c = self._c

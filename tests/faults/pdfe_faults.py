@@ -1,0 +1,57 @@
+"""A solver kind that fails on purpose at a given step (tests drive faults by events, never by sleeps).
+
+Registered as kind ``faulty`` through ``pdfe_faults-0.1.dist-info`` (put this folder on
+PYTHONPATH). ``PDFE_FAULT = "<kind>:<action>@<step>"`` says which real kind to build (``fe`` or
+``pd``), what to do and when: the action happens when step ``<step>`` is about to be committed.
+
+* ``die``   — the process is killed (SIGKILL) on the spot;
+* ``stop``  — the process stops itself (SIGSTOP): alive, but frozen;
+* ``hang``  — the process keeps running but never answers again (blocks forever);
+* ``error`` — the commit raises: the solver replies ``solver_error`` and keeps serving;
+* ``slowhistory`` — from that step on a ``history`` request hangs (a failure while reading).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+
+from pdfe.protocols.registry import build_solver
+
+
+def _fault() -> tuple[str, str, int]:
+    spec = os.environ.get("PDFE_FAULT", "")
+    kind, rest = spec.split(":", 1)
+    action, step = rest.split("@", 1)
+    return kind, action, int(step)
+
+
+def _act(action: str, step: int) -> None:
+    if action == "die":
+        os.kill(os.getpid(), signal.SIGKILL)
+    elif action == "stop":
+        os.kill(os.getpid(), signal.SIGSTOP)
+    elif action == "hang":
+        threading.Event().wait()
+    elif action == "error":
+        raise RuntimeError(f"injected fault at step {step}")
+
+
+def build(case, role: str):
+    kind, action, at = _fault()
+    solver = build_solver(kind, case, role)
+    base = type(solver)
+
+    def commit(self):
+        if self.step_index + 1 == at and action != "slowhistory":
+            _act(action, at)
+        base.commit(self)
+
+    def probe_history(self, first_row: int = 0):
+        if action == "slowhistory" and self.step_index >= at:
+            threading.Event().wait()
+        return base.probe_history(self, first_row)
+
+    solver.__class__ = type(f"Faulty{base.__name__}", (base,), {"commit": commit, "probe_history": probe_history})
+    return solver

@@ -1,0 +1,151 @@
+"""A solver that dies, freezes, hangs or fails at step k (a fault kind, driven by that event, never by
+a sleep): the run ends named, with every step both solvers committed on disk, and can be resumed."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pdfe.cases import load_case
+from pdfe.coupling_manager.api import RunFailed, run
+from pdfe.coupling_manager.results import read_result
+from pdfe.protocols.registry import solver_kinds
+
+FAULTS = Path(__file__).resolve().parents[1] / "faults"
+CASE = ["time.t_end=2.4e-3", "time.snapshot_times=[1.5e-4]", "metrics.tip_windows=[]"]  # 16,000 steps
+
+
+@pytest.fixture
+def faulty(monkeypatch):
+    """The fault kind registered for this process and the solver processes it launches."""
+    monkeypatch.syspath_prepend(str(FAULTS))
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(FAULTS), os.environ.get("PYTHONPATH", "")]))
+    solver_kinds.cache_clear()
+    yield lambda spec: monkeypatch.setenv("PDFE_FAULT", spec)
+    solver_kinds.cache_clear()
+
+
+def _children() -> list[int]:
+    me, out = str(os.getpid()).encode(), []
+    for pid in os.listdir("/proc"):
+        if pid.isdigit():
+            try:
+                cmd = open(f"/proc/{pid}/cmdline", "rb").read().split(b"\0")
+                state = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0]
+            except OSError:
+                continue
+            if b"--parent-pid" in cmd and cmd[cmd.index(b"--parent-pid") + 1] == me and state != "Z":
+                out.append(int(pid))
+    return out
+
+
+def _failed_run(tmp_path, who: str, action: str, step: int, mode: str = "auto", **kw):
+    case = load_case("free_vibration", CASE)
+    with pytest.raises(RunFailed) as err:
+        run(case, "schwarz", out=tmp_path / "r", mode=mode, kinds={who: "faulty"}, **kw)
+    r = read_result(tmp_path / "r")
+    m = r.metrics
+    assert m["status"] == "failed" and m["solvers"][who]["status"] == "failed"
+    assert r["t"].size == m["last_committed_step"] + 1  # every step both committed, and only those
+    assert np.all(np.isfinite(r["tip_u"])) and np.all(np.isfinite(r["energy"]))
+    np.testing.assert_array_equal(r["t"], np.arange(r["t"].size) * case.time.dt)
+    assert not _children()  # launched processes never outlive the run
+    return str(err.value), m, r
+
+
+@pytest.mark.parametrize("who,step,mode", [("pd", 300, "auto"), ("pd", 12000, "auto"), ("fe", 12000, "auto"),
+                                           ("pd", 300, "relay"), ("fe", 700, "relay")])
+def test_a_killed_solver_ends_the_run_with_everything_committed_kept(tmp_path, faulty, who, step, mode):
+    faulty(f"{who}:die@{step}")
+    if mode == "relay":  # the relayed path is slower per step: fault earlier, run shorter
+        step = min(step, 700)
+    msg, m, r = _failed_run(tmp_path, who, "die", step, mode)
+    # killed while committing `step`: it committed step - 1 (its last frame may still have been in ZeroMQ's queue)
+    assert m["last_committed_step"] in (step - 1, step - 2)
+    assert f"solver '{who}' at time step {m['last_committed_step'] + 1}, iteration 1 during '{'run' if mode == 'auto' else 'advance'}'" in msg
+    assert "killed by SIGKILL" in msg and str(tmp_path / "r") in msg
+
+
+@pytest.mark.parametrize("action,mode,words", [
+    ("error", "auto", ["[solver_error] RuntimeError: injected fault at step 3000"]),
+    ("error", "relay", ["[solver_error] RuntimeError: injected fault at step 300"]),
+    ("stop", "auto", ["stopped"]),
+    ("hang", "auto", ["stopped answering (hung?)", "peer_timeout"]),
+    ("hang", "relay", ["no reply within", "(hung?)"]),
+])
+def test_a_failing_frozen_or_hung_solver_is_named(tmp_path, faulty, action, mode, words):
+    step = 3000 if mode == "auto" else 300
+    faulty(f"pd:{action}@{step}")
+    msg, m, _ = _failed_run(tmp_path, "pd", action, step, mode)
+    committed = m["last_committed_step"]
+    assert committed == step - 1 if action == "error" else committed in (step - 1, step - 2)
+    assert f"solver 'pd' at time step {committed + 1}" in msg
+    for w in words:
+        assert w in msg, (w, msg)
+
+
+def test_resume_after_a_kill_equals_the_uninterrupted_run_bit_for_bit(tmp_path, faulty):
+    case = load_case("free_vibration", CASE)
+    faulty("pd:die@9000")
+    with pytest.raises(RunFailed, match="continue with: pdfe run --resume"):
+        run(case, "schwarz", out=tmp_path / "r", kinds={"pd": "faulty"}, checkpoint_every=4000)
+    resumed = run(case, "schwarz", out=tmp_path / "r", overwrite=True, resume=tmp_path / "r")
+    assert resumed.metrics["resumed_from_step"] == 8000
+    whole = run(case, "schwarz", out=tmp_path / "whole")
+    for k in whole.keys():
+        np.testing.assert_array_equal(resumed[k], whole[k], err_msg=k)
+
+
+def _pdfe(*args, env=None, **kw) -> subprocess.Popen:
+    return subprocess.Popen([str(Path(sys.executable).parent / "pdfe"), *args], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+
+
+@pytest.mark.parametrize("sig,code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_an_interrupted_manager_writes_everything_stops_its_solvers_and_resumes_bitwise(tmp_path, sig, code):
+    """The signal is sent once the run has written its first checkpoint (an event, not a delay)."""
+    out, tmp = tmp_path / "r", tmp_path / "tmp"
+    tmp.mkdir()
+    env = dict(os.environ, TMPDIR=str(tmp))
+    args = ["run", "free_vibration", "--method", "schwarz", "--out", str(out), "--quiet", "--checkpoint-every", "2000",
+            "--set", "time.t_end=6e-3", "--set", "time.snapshot_times=[1.5e-4, 6e-3]", "--set", "metrics.tip_windows=[]"]
+    p = _pdfe(*args, env=env)
+    for _ in range(600):  # poll for the event: the first restart file (at most 60 s)
+        if (out / "checkpoint.npz").is_file() or p.poll() is not None:
+            break
+        try:
+            p.wait(0.1)
+        except subprocess.TimeoutExpired:
+            pass
+    assert p.poll() is None, p.communicate()
+    p.send_signal(sig)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == code, err
+    assert "Traceback" not in err and "interrupted by" in err and "--resume" in err
+    r = read_result(out)
+    assert r.metrics["status"] == "interrupted" and r["t"].size == r.metrics["last_committed_step"] + 1
+    assert r.metrics["checkpoints_written"] >= 1
+    assert list(tmp.iterdir()) == []  # the run's private directory is gone
+    left = [pid for pid in os.listdir("/proc") if pid.isdigit() and str(out) in _cmdline(pid)]
+    assert not left
+    q = _pdfe("run", "--resume", str(out), "--quiet", env=env)
+    _, err = q.communicate(timeout=120)
+    assert q.returncode == 0, err
+    whole = _pdfe(*[a if a != str(out) else str(tmp_path / "whole") for a in args], env=env)
+    whole.communicate(timeout=120)
+    a, b = read_result(out), read_result(tmp_path / "whole")
+    assert a.metrics["status"] == "ok" and a.metrics["resumed_from_step"] > 0
+    for k in b.keys():
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+def _cmdline(pid: str) -> str:
+    try:
+        return open(f"/proc/{pid}/cmdline", "rb").read().replace(b"\0", b" ").decode(errors="replace")
+    except OSError:
+        return ""
