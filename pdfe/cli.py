@@ -1,7 +1,8 @@
 """``pdfe`` command line: a thin layer over the Python API (:mod:`pdfe`).
 
 Subcommands: ``run`` (a case with one method), ``serve`` (one solver process), ``keys`` (CURVE
-key pairs for solvers started by hand), ``study`` / ``plot`` / ``report`` (the paper's studies).
+key pairs for solvers started by hand), ``conformance`` (check a solver against the protocol),
+``study`` / ``plot`` / ``report`` (the paper's studies).
 Exit codes: 0 success, 2 bad input (nothing written), 3 run failed (partial results written),
 130 / 143 interrupted by SIGINT / SIGTERM (results and a restart file written).
 """
@@ -98,6 +99,14 @@ def _cmd_keys(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_conformance(sub: argparse._SubParsersAction) -> None:
+    from pdfe.protocols.conformance import add_arguments, command
+
+    p = sub.add_parser("conformance", help="check a running solver against the protocol specification (docs/protocol.md)")
+    add_arguments(p)
+    p.set_defaults(func=command)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argparse parser of ``pdfe`` with every subcommand."""
     from pdfe.reproduction.cli import add_parser as add_reproduction
@@ -107,6 +116,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run(sub)
     _add_serve(sub)
     _add_keys(sub)
+    _add_conformance(sub)
     add_reproduction(sub)
     return parser
 

@@ -63,7 +63,7 @@ class LayerInfo(BaseModel):
     are indices into the solver's nodes; values travel as ``[len(nodes), dim]`` arrays.
     """
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
     role: LayerRole
     nodes: list[int]
@@ -72,7 +72,7 @@ class LayerInfo(BaseModel):
 class SubdomainInfo(BaseModel):
     """A part of a solver's nodes that belongs to one model (``fe`` or ``pd``)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
     model: Literal["fe", "pd"]
     nodes: list[int] = Field(description="indices of the nodes whose fields belong to this model (free and prescribed)")
@@ -85,7 +85,7 @@ class SolverInfo(BaseModel):
     frame of the hello reply, not inside the msgpack map.
     """
 
-    model_config = ConfigDict(extra="forbid", frozen=True, arbitrary_types_allowed=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, arbitrary_types_allowed=True, strict=True, allow_inf_nan=False)
 
     protocol_version: int = PROTOCOL_VERSION
     kind: str = Field(description="solver kind, e.g. 'fe', 'pd', 'arlequin', 'splice'")
@@ -108,8 +108,8 @@ class SolverInfo(BaseModel):
     )
     n_probes: int = Field(0, ge=0, le=1024, description="columns of the history's probes (one per observed dof)")
     config_digest: str = Field("", description="sha256 (hex) of the solver's resolved configuration; '' if none")
-    coupling_zone: tuple[float, float] | None = Field(
-        None, description="monolithic coupled solvers: the x range (m) of their coupling zone"
+    coupling_zone: list[float] | None = Field(
+        None, min_length=2, max_length=2, description="monolithic coupled solvers: the x range [from, to] (m) of their coupling zone"
     )
 
     @model_validator(mode="after")

@@ -325,5 +325,5 @@ ERROR_CODES: dict[str, str] = {
     "unsupported": "an optional capability the solver does not offer",
     "peer_timeout": "the peer sent nothing within peer_timeout_s (or took nothing)",
     "peer_error": "the peer sent a frame that does not fit",
-    "solver_error": "the solver's numerics failed (its own fault; the committed state is unchanged)",
+    "solver_error": "the solver's numerics failed (its own fault, logged with a traceback); the reply's step says where it stands",
 }

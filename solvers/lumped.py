@@ -328,7 +328,7 @@ class LumpedLinearSolver(Solver, Checkpointing):
             explicit_interface=self.explicit and self._outputs_free,
             n_probes=int(self.probes.size),
             config_digest=self.config_digest,
-            coupling_zone=self.coupling_zone,
+            coupling_zone=None if self.coupling_zone is None else list(self.coupling_zone),
         )
 
     def set_interface(self, layer: str, values: np.ndarray) -> None:
