@@ -74,11 +74,15 @@ def _check_agreement(case: Case, who: str, info: SolverInfo, dt: float) -> None:
         refuse("dt", f"{info.dt:.9g} s", f"{dt:.9g} s" + (" (= schwarz.fe_substeps x time.dt)" if who == "FE" and case.schwarz.fe_substeps > 1 else ""))
     if info.step_index != 0:
         refuse("step_index", info.step_index, "0: it has run before; start a fresh solver")
-    if info.config_digest.startswith("pdfe-case:"):
-        from pdfe.cases.loader import case_digest
 
-        if info.config_digest != case_digest(case):
-            refuse("config_digest", info.config_digest[:22] + "...", case_digest(case)[:22] + "... (it was built from another case: give it the same case file)")
+
+def _check_digest(case: Case, who: str, info: SolverInfo) -> None:
+    """A built-in solver's configuration digest must be the case's (a foreign digest is only recorded)."""
+    from pdfe.cases.loader import case_digest
+
+    if info.config_digest.startswith("pdfe-case:") and info.config_digest != case_digest(case):
+        raise CouplingError(f"{who} solver {info.name!r}: config_digest is {info.config_digest[:22]}..., but the case implies "
+                            f"{case_digest(case)[:22]}... (it was built from another case: give it the same case file)")
 
 
 def _check_layer(case: Case, who: str, info: SolverInfo, layer: str, want_x: np.ndarray, what: str) -> None:
@@ -115,6 +119,8 @@ def couple(case: Case, fe: SolverInfo, pd: SolverInfo) -> Interface:
     lay = schwarz_layout(case)
     _check_layer(case, "FE", fe, fe_in, fe_lattice(case)[lay.fe_input], "Gamma_2")
     _check_layer(case, "PD", pd, pd_in, pd_lattice(case)[lay.pd_first_node + lay.pd_input], "Gamma_1")
+    _check_digest(case, "FE", fe)
+    _check_digest(case, "PD", pd)
     x = {n: info.layer_x(n)[:, 0] for info, n in ((fe, fe_in), (fe, fe_out), (pd, pd_in), (pd, pd_out))}
     try:  # linear interpolation between non-matching grids
         w_fe = element_interpolation(x[pd_out], x[fe_in]).toarray()

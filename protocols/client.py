@@ -10,6 +10,7 @@ time step and the iteration.
 from __future__ import annotations
 
 import itertools
+import secrets
 import time
 from typing import Any
 
@@ -57,6 +58,7 @@ class ZmqEndpoint:
         self.sock = self.ctx.socket(zmq.DEALER)
         self.sock.setsockopt(zmq.LINGER, 0)
         self.sock.setsockopt(zmq.SNDTIMEO, 1000)
+        self.sock.setsockopt(zmq.ROUTING_ID, secrets.token_bytes(16))  # kept across reconnects: the session survives them
         if keys is not None and endpoint.startswith("tcp://"):
             apply_client(self.sock, keys.client, keys.server_public)
         self.sock.connect(endpoint)

@@ -62,6 +62,27 @@ _TCP = re.compile(r"^tcp://(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.-]+):([0-9]{1,5})$")
 _IPC = re.compile(r"^ipc:///[A-Za-z0-9_./-]+$")
 
 
+class _LogBudget:
+    """At most ``n`` client-error log lines per ``window`` seconds; the rest are counted and summed
+    up once (a flood of bad requests cannot fill a disk, or block a solver whose stderr is a pipe)."""
+
+    def __init__(self, n: int = 20, window: float = 10.0):
+        self.n, self.window = n, window
+        self.start, self.used, self.dropped = time.monotonic(), 0, 0
+
+    def warn(self, fmt: str, *args) -> None:
+        now = time.monotonic()
+        if now - self.start > self.window:
+            if self.dropped:
+                log.warning("%d more refused requests in the last %.0f s were not logged", self.dropped, self.window)
+            self.start, self.used, self.dropped = now, 0, 0
+        if self.used < self.n:
+            self.used += 1
+            log.warning(fmt, *args)
+        else:
+            self.dropped += 1
+
+
 class _Fail(Exception):
     def __init__(self, code: str, message: str):
         super().__init__(message)
@@ -134,6 +155,7 @@ class SolverServer:
         self.sock.setsockopt(zmq.LINGER, 0)
         self.sock.setsockopt(zmq.MAXMSGSIZE, self.max_bytes)
         self.sock.setsockopt(zmq.SNDTIMEO, 1000)
+        self.sock.setsockopt(zmq.ROUTER_HANDOVER, 1)  # a client that reconnects with its routing id keeps its session
         if keys is not None:
             for c in keys.clients:
                 self._allow.allow(CONTROL_DOMAIN, c)
@@ -146,6 +168,7 @@ class SolverServer:
         self.peer: PeerLink | None = None
         self._checkpoint_step: int | None = None
         self._stop = False
+        self._budget = _LogBudget()
 
     def _private_dir(self):
         if self._dir is None:
@@ -225,13 +248,13 @@ class SolverServer:
                 sess.cache_key, sess.cache_reply = key, reply
             return reply
         except FrameError as err:
-            log.warning("bad request %s from %s: [%s] %s", op, ident.hex(), err.code, err)
+            self._budget.warn("bad request %s from %s: [%s] %s", op, ident.hex(), err.code, err)
             return self._error(err.id if err.id >= 0 else req_id, err.code, str(err))
         except _Fail as err:
-            log.warning("refused %s: [%s] %s", op, err.code, err)
+            self._budget.warn("refused %s: [%s] %s", op, err.code, err)
             return self._error(req_id, err.code, str(err))
         except CallOrderError as err:
-            log.warning("refused %s: [call_order] %s", op, err)
+            self._budget.warn("refused %s: [call_order] %s", op, err)
             return self._error(req_id, "call_order", str(err))
         except PeerFailure as err:
             log.warning("%s failed: [%s] %s", op, err.code, err)
@@ -434,24 +457,25 @@ class SolverServer:
 
     def _op_peer_bind(self, req: m.PeerBindRequest, arrays, sess) -> list:
         self._need_explicit()
-        if self.peer_keys is not None and not req.local and len(req.peer_public_key) != 40:
-            raise _Fail("schema", "peer_bind over TCP needs peer_public_key: the connecting peer's CURVE key (40 Z85 characters)")
+        host = host_of(self.endpoint) or "127.0.0.1"
+        curve = self.peer_keys is not None and not req.local and bool(req.peer_public_key)
+        if not req.local and not curve and self.peer_keys is not None and not is_loopback(host):
+            raise _Fail("schema", "peer_bind over TCP on a non-loopback host needs peer_public_key: the connecting peer's CURVE key (40 Z85 characters)")
         sock = self._new_peer_socket()
         try:
             if req.local:
                 sock.bind(f"ipc://{self._private_dir()}/peer.ipc")
             else:
-                if self.peer_keys is not None:
+                if curve:
                     self._allow.allow(PEER_DOMAIN, req.peer_public_key)
                     apply_server(sock, self.peer_keys, PEER_DOMAIN)
-                host = host_of(self.endpoint) or "127.0.0.1"
                 sock.bind(f"tcp://{host if ':' not in host else '[' + host + ']'}:*")
         except (zmq.ZMQError, SecurityError) as err:
             sock.close(0)
             raise _Fail("schema", f"peer_bind: {err}") from None
         self.peer = PeerLink(sock)
         ep = sock.getsockopt_string(zmq.LAST_ENDPOINT)
-        return encode(m.PeerBindReply(id=req.id, endpoint=ep, public_key=self.peer_keys.public if (self.peer_keys and not req.local) else ""))
+        return encode(m.PeerBindReply(id=req.id, endpoint=ep, public_key=self.peer_keys.public if curve else ""))
 
     def _op_peer_connect(self, req: m.PeerConnectRequest, arrays, sess) -> list:
         self._need_explicit()
@@ -459,12 +483,12 @@ class SolverServer:
         tcp = _TCP.match(ep)
         if not (tcp and 1 <= int(tcp.group(2)) <= 65535) and not (_IPC.match(ep) and ".." not in ep):
             raise _Fail("schema", f"peer_connect endpoint {ep[:80]!r}: expected tcp://HOST:PORT or ipc:///ABSOLUTE/PATH from the peer's peer_bind")
-        if tcp and self.peer_keys is not None and len(req.public_key) != 40:
-            raise _Fail("schema", "peer_connect over TCP needs the peer's public_key (40 Z85 characters) from its peer_bind reply")
+        if req.public_key and len(req.public_key) != 40:
+            raise _Fail("schema", "peer_connect public_key must be the peer's CURVE key from its peer_bind reply (40 Z85 characters) or ''")
         sock = self._new_peer_socket()
         try:
-            if tcp and self.peer_keys is not None:
-                apply_client(sock, self.peer_keys, req.public_key)
+            if tcp and req.public_key:  # the peer serves CURVE: connect only to the holder of that key
+                apply_client(sock, self.peer_keys or KeyPair.new(), req.public_key)
             sock.connect(ep)
         except (zmq.ZMQError, SecurityError) as err:
             sock.close(0)

@@ -1,0 +1,45 @@
+"""Fuzzing a real solver process: thousands of malformed messages between valid steps change nothing."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pdfe.cases import load_case
+from pdfe.protocols.fuzz import fuzz
+from pdfe.solvers.factory import build_pd
+
+from test_protocol import SHORT, _serve, _stop
+
+
+def _rss_kb(pid: int) -> int:
+    for line in open(f"/proc/{pid}/status"):
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1])
+    return 0
+
+
+def test_malformed_messages_between_valid_steps_change_nothing(tmp_path):
+    p, ep = _serve(tmp_path, "pd")
+    try:
+        rss0 = _rss_kb(p.pid)
+        rep = fuzz(ep, steps=40, malformed=2400, seed=20261215)
+        rss1 = _rss_kb(p.pid)
+    finally:
+        err = _stop(p)
+    assert not rep.problems, rep.problems[:5]
+    assert rep.malformed >= 2000 and len(rep.valid) == 40
+    assert {"bad_frame", "schema", "bad_shape", "non_finite", "bad_layer", "unknown_op", "busy", "out_of_order_step"} <= set(rep.codes)
+    assert rss1 - rss0 < 50_000, (rss0, rss1)  # kB: no growth with the number of messages
+    assert "Traceback" not in err
+    # the same valid requests on an in-process solver: every output and the final state, bit for bit
+    s = build_pd(load_case("free_vibration", SHORT), "schwarz")
+    for (step, vals), out in zip(rep.valid, rep.outputs):
+        for name, v in vals.items():
+            s.set_interface(name, v)
+        s.step()
+        for name, v in out.items():
+            np.testing.assert_array_equal(s.get_interface(name), v)
+        s.commit()
+    for k, v in s.fields().items():
+        np.testing.assert_array_equal(rep.final[k], v, err_msg=k)
+    print(f"{rep.malformed} malformed messages in {rep.seconds:.1f} s, codes {rep.codes}")
