@@ -21,7 +21,7 @@ DEFAULT_CASE = "wave_propagation"
 
 #: fields that older versions wrote into case.toml and that no longer exist: dropped on load
 #: (with a warning) so that old result directories still repeat; any other unknown key is an error
-REMOVED_FIELDS = {("schwarz", "fe_dt_factor"): "FE subcycling was never implemented"}
+REMOVED_FIELDS = {("schwarz", "fe_dt_factor"): "a placeholder of version 0.1 that never had an effect; FE subcycling is schwarz.fe_substeps"}
 
 
 def resolve_case_path(case: str | Path | None) -> Path:

@@ -386,7 +386,12 @@ class Schwarz:
     def _forget_rows(self, k: int, step: int) -> None:
         """Drop solver ``k``'s rows from ``step`` on (a restored window is recomputed)."""
         self.drain()
-        self.histories[k] = [h for h in ({key: v[h["step"] < step] for key, v in c.items()} for c in self.histories[k]) if len(h["t"])]
+        kept = []
+        for chunk in self.histories[k]:
+            keep = chunk["step"] < step
+            if keep.any():
+                kept.append({key: v[keep] for key, v in chunk.items()})
+        self.histories[k] = kept
         self.rows_fetched[k] = min(self.rows_fetched[k], step)
         self.endpoints[k].take_rows()
 

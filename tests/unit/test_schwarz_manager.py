@@ -56,6 +56,9 @@ class FakeEndpoint:
         z = np.zeros(steps.size)
         return {"step": steps, "t": steps * self.info.dt, "probes": np.zeros((steps.size, 0)), "kinetic": z, "strain": z + 1.0}
 
+    def take_rows(self):
+        return []  # nothing streamed: the manager reads probe_history
+
     def alive(self):
         return None
 

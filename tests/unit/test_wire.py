@@ -66,7 +66,7 @@ def test_strict_types_in_schemas():
         validate(m.CommitRequest, {"op": "commit", "id": 1, "session": "s", "step": 1.0, "iter": 0})
     with pytest.raises(FrameError, match="peer_timeout_s"):
         validate(m.PeerSetupRequest, {"op": "peer_setup", "id": 1, "session": "s", "send_layer": "a", "recv_layer": "b",
-                                      "peer_shape": [1, 1], "peer_timeout_s": float("inf")})
+                                      "peer_shape": [1, 1], "peer_probes": 0, "peer_timeout_s": float("inf")})
 
 
 @settings(max_examples=300, deadline=None)
