@@ -412,6 +412,7 @@ class Schwarz:
             per_step = dt_wall / m if per_step is None else 0.7 * per_step + 0.3 * dt_wall / m
             if hasattr(path, "peer_timeout_s"):  # a silent peer is noticed after ~100 step times, at least 0.5 s
                 path.peer_timeout_s = self._peer_wait = min(self.peer_timeout_s, max(0.5, 100 * per_step))
+                self._size_timeouts(per_step)
             for k, h in enumerate(rows or ()):  # history rows streamed with the chunk replies
                 self.add_history(k, h)
             self.committed = n + m - 1
