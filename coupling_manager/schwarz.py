@@ -90,9 +90,11 @@ def _check_layer(case: Case, who: str, info: SolverInfo, layer: str, want_x: np.
     tol = 1e-9 * case.geometry.L
     if got.size != want_x.size or np.max(np.abs(np.sort(got) - want_x)) > tol:
         shown = lambda a: f"{a.size} nodes" + (f" in [{a.min():.9g}, {a.max():.9g}] m" if a.size else "")  # noqa: E731
+        role = info.layers[layer].role
         raise CouplingError(
-            f"{who} solver {info.name!r}: input layer {layer!r} has {shown(got)}, but {what} of this case is "
-            f"{shown(want_x)} (schwarz.gamma1 = {case.schwarz.gamma1!r}, gamma2 = {case.schwarz.gamma2!r}; docs/protocol.md 'Layout')"
+            f"{who} solver {info.name!r}: {role} layer {layer!r} has {shown(got)}, but {what} of this case is "
+            f"{shown(want_x)} (schwarz.config_case = {case.schwarz.config_case}, gamma1 = {case.schwarz.gamma1!r}, "
+            f"gamma2 = {case.schwarz.gamma2!r}, overlap = {case.schwarz.overlap} m; docs/protocol.md 'Layout')"
         )
 
 
@@ -117,8 +119,11 @@ def couple(case: Case, fe: SolverInfo, pd: SolverInfo) -> Interface:
     fe_in, fe_out = _single_layer(fe, "input"), _single_layer(fe, "output")
     pd_in, pd_out = _single_layer(pd, "input"), _single_layer(pd, "output")
     lay = schwarz_layout(case)
-    _check_layer(case, "FE", fe, fe_in, fe_lattice(case)[lay.fe_input], "Gamma_2")
-    _check_layer(case, "PD", pd, pd_in, pd_lattice(case)[lay.pd_first_node + lay.pd_input], "Gamma_1")
+    xf, xp = fe_lattice(case), pd_lattice(case)[lay.pd_first_node:]
+    _check_layer(case, "FE", fe, fe_in, xf[lay.fe_input], "Gamma_2")
+    _check_layer(case, "PD", pd, pd_in, xp[lay.pd_input], "Gamma_1")
+    _check_layer(case, "FE", fe, fe_out, xf[lay.fe_output], "the FE output layer")
+    _check_layer(case, "PD", pd, pd_out, xp[lay.pd_output], "the PD output layer")
     _check_digest(case, "FE", fe)
     _check_digest(case, "PD", pd)
     x = {n: info.layer_x(n)[:, 0] for info, n in ((fe, fe_in), (fe, fe_out), (pd, pd_in), (pd, pd_out))}

@@ -40,11 +40,21 @@ class Client:
         self.times: list[float] = []
 
     def raw(self, frames: list, timeout_s: float = TIMEOUT_S) -> tuple[dict, dict[str, np.ndarray]]:
+        """Send ``frames``; the reply with the same id (-1 too: the id was unreadable), skipping late ones."""
         t0 = time.perf_counter()
+        try:
+            sent = msgpack.unpackb(bytes(frames[0]), raw=False).get("id")
+        except Exception:  # noqa: BLE001 - malformed on purpose
+            sent = None
         self.sock.send_multipart(frames)
-        if not self.sock.poll(int(timeout_s * 1000)):
-            raise TimeoutError(f"no reply within {timeout_s:g} s")
-        header, arrays = decode_header(self.sock.recv_multipart())
+        deadline = t0 + timeout_s
+        while True:
+            left = deadline - time.perf_counter()
+            if left <= 0 or not self.sock.poll(int(left * 1000) + 1):
+                raise TimeoutError(f"no reply within {timeout_s:g} s")
+            header, arrays = decode_header(self.sock.recv_multipart())
+            if not isinstance(sent, int) or header.get("id") in (sent, -1):
+                break
         self.times.append(time.perf_counter() - t0)
         return header, {k: np.array(v) for k, v in arrays.items()}
 
@@ -107,8 +117,8 @@ def _err(h: dict, code: str) -> None:
     assert h.get("code") == code, f"expected error {code!r}, got {h.get('code')!r}: {h.get('message')}"
 
 
-def run_checks(endpoint: str, keys: ClientKeys | None = None) -> Report:
-    """Every conformance check against the solver at ``endpoint``."""
+def run_checks(endpoint: str, keys: ClientKeys | None = None, case=None) -> Report:
+    """Every conformance check against the solver at ``endpoint`` (``case``: check its layout too)."""
     ctx = zmq.Context()
     rep = Report()
     a, b = Client(endpoint, keys, ctx), Client(endpoint, keys, ctx)
@@ -117,10 +127,12 @@ def run_checks(endpoint: str, keys: ClientKeys | None = None) -> Report:
         _handshake(rep, a, st)
         if "info" not in st:
             return rep
+        if case is not None:
+            rep.check("layers follow the layout of the case", lambda: _layout(st, case))
         _errors(rep, a, st)
         _stepping(rep, a, st)
         _sessions(rep, a, b, st)
-        _optional(rep, a, st)
+        _optional(rep, a, st, endpoint, ctx)
         rep.check("reply times", lambda: _times(a))
         rep.check("bye, then a new session", lambda: _bye(a, st))
     finally:
@@ -132,7 +144,10 @@ def run_checks(endpoint: str, keys: ClientKeys | None = None) -> Report:
 
 def _handshake(rep: Report, a: Client, st: dict) -> None:
     def hello():
-        h, arr = a.ask("hello", protocol_version=PROTOCOL_VERSION, client="pdfe-conformance")
+        try:
+            h, arr = a.raw(encode(m.HelloRequest(id=0, protocol_version=PROTOCOL_VERSION, client="pdfe-conformance")), timeout_s=5.0)
+        except TimeoutError:
+            raise AssertionError("nothing answers hello within 5 s: not there (or CURVE keys missing or wrong: --keys DIR)") from None
         assert h.get("ok") is True, f"hello failed: {h}"
         rv = validate(m.HelloReply, h)
         assert "x" in arr, "hello reply without the data frame 'x'"
@@ -146,8 +161,35 @@ def _handshake(rep: Report, a: Client, st: dict) -> None:
         return f"{info.kind} {info.name!r}: {info.n_nodes} nodes, dim {info.dim}, layers {sorted(info.layers)}, capabilities {sorted(rv.capabilities)}"
 
     rep.check("hello and its info", hello)
+    if "info" not in st:
+        return
     rep.check("hello again: same session", lambda: _same_session(a))
     rep.check("protocol v1 refused", lambda: _v1(a))
+
+
+def _layout(st: dict, case) -> str:
+    """Both layers against docs/protocol.md section 6 for ``case`` (FE or PD from the subdomains)."""
+    from pdfe.solvers.grids import fe_lattice, pd_lattice
+    from pdfe.solvers.partition import schwarz_layout
+
+    info = st["info"]
+    models = {sd.model for sd in info.subdomains.values()}
+    assert len(models) == 1, f"a Schwarz solver holds one model, its subdomains are {models}"
+    model = models.pop()
+    lay = schwarz_layout(case)
+    if model == "fe":
+        x = fe_lattice(case)
+        want = {"input": x[lay.fe_input], "output": x[lay.fe_output]}
+    else:
+        x = pd_lattice(case)[lay.pd_first_node:]
+        want = {"input": x[lay.pd_input], "output": x[lay.pd_output]}
+    tol = 1e-9 * case.geometry.L
+    for role, name in (("input", st["in"][0]), ("output", st["out"][0])):
+        got = np.sort(info.layer_x(name)[:, 0])
+        w = want[role]
+        assert got.size == w.size and np.max(np.abs(got - w)) <= tol, (
+            f"{role} layer {name!r}: {got.size} nodes {got.tolist()[:8]}..., the case implies {w.size} nodes {w.tolist()[:8]}...")
+    return f"{model.upper()}: input {len(want['input'])} nodes, output {len(want['output'])} nodes as section 6"
 
 
 def _same_session(a: Client) -> str:
@@ -324,7 +366,7 @@ def _sessions(rep: Report, a: Client, b: Client, st: dict) -> None:
     rep.check("one controlling session", exclusive)
 
 
-def _optional(rep: Report, a: Client, st: dict) -> None:
+def _optional(rep: Report, a: Client, st: dict, endpoint: str = "", ctx=None) -> None:
     if "checkpoint" in st["caps"]:
         def cp():
             h, _ = a.ask("checkpoint", step=2)
@@ -366,6 +408,65 @@ def _optional(rep: Report, a: Client, st: dict) -> None:
             _err(h, "schema")
             return ""
         rep.check("direct path refuses foreign addresses", peer_refusals)
+        rep.check("direct path: run two steps with the kit as the peer", lambda: _direct_path(a, st, endpoint, ctx))
+
+
+def _direct_path(a: Client, st: dict, endpoint: str, ctx) -> str:
+    """peer_bind, the kit connects a PAIR, peer_setup, run 2 steps; frames and rows checked; with
+    capability ``state`` the run equals the same steps relayed through ``advance`` bit for bit."""
+    from pdfe.protocols.security import KeyPair
+
+    info, send, recv = st["info"], st["out"][0], st["in"][0]
+    n_out, n_in = len(info.layers[send].nodes), len(info.layers[recv].nodes)
+    h, _ = a.ask("history", first_row=0)
+    step0 = h["step"]
+    before = a.ask("state_get", step=step0)[1] if "state" in st["caps"] else None
+    kit_keys = KeyPair.new()
+    local = endpoint.startswith("ipc://")
+    h, _ = a.ask("peer_bind", local=local, peer_public_key=kit_keys.public if not local else "")
+    assert h.get("ok"), f"peer_bind: {h}"
+    pair = ctx.socket(zmq.PAIR)
+    pair.setsockopt(zmq.LINGER, 0)
+    if h["public_key"]:
+        apply_client(pair, kit_keys, h["public_key"])
+    pair.connect(h["endpoint"])
+    weights = np.full((n_in, 1), 1.0)
+    h2, _ = a.ask("peer_setup", {"weights": weights}, send_layer=send, recv_layer=recv, peer_shape=[1, info.dim], peer_probes=0, peer_timeout_s=5.0)
+    assert h2.get("ok"), f"peer_setup: {h2}"
+    a.sock.send_multipart(encode(m.RunRequest(id=next(a.ids), session=a.session, step=step0 + 1, n_steps=2)))
+    sent = []
+    try:
+        for s in (step0 + 1, step0 + 2):
+            assert pair.poll(5000), f"no frame from the solver for step {s}"
+            f = np.frombuffer(pair.recv(), dtype="<f8")
+            want = 1 + n_out * info.dim + 4 + info.n_probes
+            assert f.size == want and f[0] == s and np.all(np.isfinite(f)), f"frame for step {s}: {f.size} numbers (want {want}), step {f[0] if f.size else '?'}"
+            row_step = f[1 + n_out * info.dim]  # its last committed step when it sent: s - 1, or s - 2 for a value sent early
+            assert row_step in (s - 1, s - 2) and row_step >= step0, f"the frame of step {s} carries the history row of step {row_step}"
+            vals = np.full(info.dim, 1e-7 * s)
+            sent.append(vals)
+            pair.send(np.concatenate([[s], vals, [s - 1, (s - 1) * info.dt, 0.0, 0.0]]).astype("<f8"))
+        assert a.sock.poll(10000), "no run reply"
+        rh, rarr = decode_header(a.sock.recv_multipart())
+        assert rh.get("ok") and rh["step"] == step0 + 2, f"run: {rh}"
+        rows = rarr.get(m.HISTORY_PREFIX + "step")
+        assert rows is not None and list(rows) == [step0 + 1, step0 + 2], f"run reply rows {rows}"
+        h, peer_rows = a.ask("history", first_row=0, peer=True)
+        assert h.get("ok") and list(peer_rows["step"]) == [step0, step0 + 1], f"the kit's rows as the solver kept them: {peer_rows.get('step')}"
+    finally:
+        pair.close(0)
+    if before is None:
+        return "2 steps over the PAIR socket"
+    after = _fields(a)
+    h, _ = a.ask("state_set", before, step=step0)
+    assert h.get("ok"), h
+    for k, s in enumerate((step0 + 1, step0 + 2)):
+        h, _ = a.ask("advance", {recv: weights @ sent[k][None, :]}, step=s, iter=1, outputs=[])
+        h, _ = a.ask("commit", step=s, iter=1)
+        assert h.get("ok"), h
+    relayed = _fields(a)
+    assert all(np.array_equal(after[k], relayed[k]) for k in after), "the direct path differs from the same steps relayed"
+    return "2 steps over the PAIR socket, bitwise the relayed steps"
 
 
 def _times(a: Client) -> str:
@@ -393,13 +494,20 @@ def main(argv: list[str] | None = None) -> int:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("endpoint", help="the solver's endpoint, e.g. tcp://127.0.0.1:5555")
+    p.add_argument("--case", default=None, help="the case the solver serves: check its layers against the layout rules")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE", help="case overrides (as the solver's)")
     p.add_argument("--keys", default=None, metavar="DIR", help="CURVE keys of 'pdfe keys DIR' (client key pair + the solver's public key)")
 
 
 def command(args: argparse.Namespace) -> int:
     keys = client_keys_from_dir(args.keys) if args.keys else None
+    case = None
+    if args.case is not None:
+        from pdfe.cases.loader import load_case
+
+        case = load_case(args.case, args.overrides)
     try:
-        rep = run_checks(args.endpoint, keys)
+        rep = run_checks(args.endpoint, keys, case)
     except (FrameError, TimeoutError) as err:
         print(f"pdfe conformance: {args.endpoint}: {err}", file=sys.stderr)
         return 1

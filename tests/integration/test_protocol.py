@@ -76,8 +76,9 @@ def test_the_builtin_solvers_pass_the_conformance_kit(tmp_path):
     for kind in ("fe", "pd"):
         p, ep = _serve(tmp_path, kind, "--allow-observers")
         try:
-            rep = run_checks(ep)
+            rep = run_checks(ep, case=load_case("free_vibration", SHORT))
             assert rep.ok, rep.table()
+            assert len(rep.rows) == 20  # the layout and the direct-path run included
         finally:
             err = _stop(p)
         assert "Traceback" not in err  # clients' errors cost one log line each, never a traceback
