@@ -12,16 +12,30 @@ Methods a run can use are the registered kinds plus ``schwarz`` (two kinds coupl
 
 from __future__ import annotations
 
+import importlib
 from functools import lru_cache
-from importlib.metadata import EntryPoint, entry_points
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from importlib.metadata import EntryPoint
 
 GROUP = "pdfe.solvers"
 COUPLED_METHODS = ("schwarz",)
+#: pdfe's own kinds, as pyproject.toml registers them: built without scanning every installed
+#: distribution's entry points (a solver process's start-up; ``tests/unit`` checks they agree)
+BUILT_IN = {
+    "fe": ("pdfe.solvers.factory", "build_fe"),
+    "pd": ("pdfe.solvers.factory", "build_pd"),
+    "arlequin": ("pdfe.solvers.arlequin", "build_arlequin"),
+    "splice": ("pdfe.solvers.splice", "build_splice"),
+}
 
 
 @lru_cache(maxsize=1)
 def solver_kinds() -> dict[str, EntryPoint]:
     """Registered solver kinds: name -> entry point (loaded on use)."""
+    from importlib.metadata import entry_points
+
     return {ep.name: ep for ep in entry_points(group=GROUP)}
 
 
@@ -38,7 +52,14 @@ def check_method(method: str, field: str = "--method") -> str:
 
 
 def build_solver(kind: str, case, role: str = "reference"):
-    """Construct a registered solver kind for ``case`` in ``role`` ('reference' or 'schwarz')."""
+    """Construct a registered solver kind for ``case`` in ``role`` ('reference' or 'schwarz').
+
+    pdfe's own kinds (:data:`BUILT_IN`) are imported directly; any other name is looked up in the
+    ``pdfe.solvers`` entry points.
+    """
+    if kind in BUILT_IN:
+        module, func = BUILT_IN[kind]
+        return getattr(importlib.import_module(module), func)(case, role)
     eps = solver_kinds()
     if kind not in eps:
         raise ValueError(f"solver kind {kind!r} is not registered in {GROUP!r}; registered: {', '.join(sorted(eps))}")

@@ -20,7 +20,8 @@ import scipy.sparse as sp
 
 from pdfe.protocols.lifecycle import CallOrderError, SplitStep
 from pdfe.solvers.lumped import LumpedLinearSolver, matvec_add
-from pdfe.solvers.stability import check_time_step, critical_time_step
+from pdfe.solvers.dt_cache import critical_time_step_cached
+from pdfe.solvers.stability import check_time_step
 
 
 class CentralDifferenceSolver(LumpedLinearSolver, SplitStep):
@@ -45,7 +46,8 @@ class CentralDifferenceSolver(LumpedLinearSolver, SplitStep):
         self._phase = 0
 
     def _critical_dt(self) -> float:
-        return critical_time_step(self.mass, self.stiffness, self.free)
+        """2 / omega_max (s) of the free dofs, from the disk cache of :mod:`.dt_cache` when it holds it."""
+        return critical_time_step_cached(self.mass, self.stiffness, self.free)
 
     def step(self) -> None:
         self.predict()

@@ -6,7 +6,6 @@ import math
 
 import numpy as np
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 
 
 class UnstableTimeStepError(ValueError):
@@ -50,6 +49,8 @@ def max_frequency_squared(mass: np.ndarray, stiffness: sp.spmatrix, free: np.nda
         vals = np.linalg.eigvalsh(dense) if symmetric else np.linalg.eigvals(dense)
         return float(np.max(np.abs(vals)))
     if symmetric:
+        import scipy.sparse.linalg as spla  # imported on use: a solver whose dt is cached never needs it
+
         val = spla.eigsh(scaled, k=1, which="LA", return_eigenvectors=False, tol=1e-10)
     else:  # shift-invert near the Gershgorin bound: milliseconds instead of minutes
         val = top_eigenvalues(mass, stiffness, free)
@@ -72,6 +73,8 @@ def top_eigenvalues(mass: np.ndarray, stiffness: sp.spmatrix, free: np.ndarray, 
     if idx.size < 8:
         vals = np.linalg.eigvals(a.toarray())
     else:
+        import scipy.sparse.linalg as spla
+
         vals = spla.eigs(a, k=k, sigma=bound * (1 + 1e-6), which="LM", return_eigenvectors=False, tol=1e-12)
     return vals[np.argsort(-vals.real)]
 
