@@ -63,6 +63,16 @@ class PDGrid(_Strict):
     partial_volumes: bool = Field(True, description="use partial-volume factors beta_j")
     fix_x0: bool = Field(True, description="hold the node at x = 0 at u = 0 (besides the fictitious layer)")
     fictitious_layers: int | None = Field(None, ge=0, description="fixed nodes left of x = 0 (default: those within delta + dx/2, 3 for 3.015)")
+    # -- graded PD-to-FE transition zone (solvers/transition.py, docs/transition.md) --
+    transition_length: float = Field(
+        0.0, ge=0,
+        description="length l (m) of the graded PD-to-FE transition zone on the PD side of the coupling interface "
+        "(Splice, Schwarz PD subdomain; the references and Arlequin ignore it): long bonds fade out, "
+        "nearest-neighbour springs take over (docs/transition.md); 0: the sharp junction",
+    )
+    transition_profile: Literal["cosine", "smoothstep3", "smoothstep5", "smoothstep7", "bump", "linear"] = Field(
+        "smoothstep5", description="profile S(xi) by which the bonds of 2 cells and longer fade out over the zone",
+    )
 
 
 class TimeCfg(_Strict):

@@ -54,7 +54,9 @@ def cache_dir() -> Path:
 
 def reference_key(case: Case, model: str) -> str:
     """Hash of everything the ``model`` reference of ``case`` depends on."""
-    d = case.model_dump(mode="json", include={"material", "geometry", "loading", model, "time"})
+    # the transition zone only exists in coupled runs: references do not depend on it (same keys as before it existed)
+    d = case.model_dump(mode="json", include={"material", "geometry", "loading", model, "time"},
+                        exclude={"pd": {"transition_length", "transition_profile"}})
     d["_model"], d["_v"] = model, CACHE_VERSION
     return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:20]
 

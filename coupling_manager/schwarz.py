@@ -37,7 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pdfe.cases.schema import Case
-from pdfe.coupling_manager.endpoints import Endpoint, InprocEndpoint, SolverFailure, open_direct_path
+from pdfe.coupling_manager.endpoints import Endpoint, InprocEndpoint, SolverFailure, choose_link, open_direct_path
 from pdfe.coupling_manager.recording import LogCapture, Progress, Recorder, RunControl, RunInterrupted, StepClock, empty_history
 from pdfe.coupling_manager.relaxation import make_relaxation
 from pdfe.coupling_manager.runner import RunOutcome
@@ -132,7 +132,12 @@ def couple(case: Case, fe: SolverInfo, pd: SolverInfo) -> Interface:
         w_pd = element_interpolation(x[fe_out], x[pd_in]).toarray()
     except ValueError as err:
         raise CouplingError(f"interface layers do not overlap: {err}") from None
-    return Interface(fe_in, fe_out, pd_in, pd_out, w_fe, w_pd, (float(x[pd_in].min()), float(x[fe_in].max())))
+    zone = (float(x[pd_in].min()), float(x[fe_in].max()))
+    if case.pd.transition_length > 0:  # the PD transition zone starts at the PD coupling edge (solvers/transition.py)
+        from pdfe.solvers.transition import coupling_zone_end
+
+        zone = (zone[0], max(zone[1], coupling_zone_end(case, float(x[pd_in].max()) + 0.5 * case.pd_dx)))
+    return Interface(fe_in, fe_out, pd_in, pd_out, w_fe, w_pd, zone)
 
 
 def _endpoint(s: Solver | Endpoint, name: str) -> Endpoint:
@@ -146,14 +151,17 @@ class Schwarz:
     endpoints (e.g. :class:`~pdfe.protocols.client.ZmqEndpoint` of solver processes). ``mode``:
     'auto' (peer when both are explicit and relaxation is off, window when subcycling, else
     relay) or one of them forced. ``local``: both processes run on this host (the direct data
-    path then uses an ipc socket). :meth:`run` integrates to t_end and returns a
-    :class:`~pdfe.coupling_manager.runner.RunOutcome`.
+    path then uses shared memory when both offer ``peer-shm``, else an ipc socket; TCP otherwise);
+    ``peer_link`` forces one of 'shm', 'ipc', 'tcp' ('auto' chooses). :meth:`run` integrates to
+    t_end and returns a :class:`~pdfe.coupling_manager.runner.RunOutcome`.
     """
 
     def __init__(self, fe: Solver | Endpoint, pd: Solver | Endpoint, case: Case, *, mode: str = "auto",
-                 log: logging.Logger | None = None, local: bool = False, peer_timeout_s: float = 3.0):
+                 log: logging.Logger | None = None, local: bool = False, peer_timeout_s: float = 3.0, peer_link: str = "auto"):
         if mode not in MODES:
             raise ValueError(f"schwarz mode {mode!r} is not valid; valid modes: {', '.join(MODES)}")
+        if peer_link not in ("auto", "shm", "ipc", "tcp"):
+            raise ValueError(f"peer_link {peer_link!r} is not valid; valid: auto, shm, ipc, tcp")
         self.case, self.log = case, log or logging.getLogger("pdfe")
         self.fe, self.pd = _endpoint(fe, "fe"), _endpoint(pd, "pd")
         self.local, self.peer_timeout_s = local, peer_timeout_s
@@ -170,6 +178,12 @@ class Schwarz:
         self.vars: dict[str, np.ndarray] = {}  # the iteration's state between steps (a checkpoint keeps it)
         self._peer_wait = peer_timeout_s
         self._resume = None
+        self.link = None
+        if self.mode == "peer":  # refused here, before anything runs, when the forced link cannot be had
+            try:
+                self.link = choose_link(self.fe, self.pd, local, peer_link)
+            except ValueError as err:
+                raise CouplingError(str(err)) from None
 
     def _choose_mode(self, mode: str, fcaps: frozenset[str], pcaps: frozenset[str]) -> str:
         cfg = self.case.schwarz
@@ -406,8 +420,8 @@ class Schwarz:
         fe_shape = (len(self.fe_info.layers[f.fe_out].nodes), 1)
         pd_shape = (len(self.pd_info.layers[f.pd_out].nodes), 1)
         path = open_direct_path(self.fe, self.pd, (f.fe_out, f.fe_in, f.w_fe, pd_shape), (f.pd_out, f.pd_in, f.w_pd, fe_shape),
-                                self.local, self.peer_timeout_s)
-        self.log.info("direct data path open (%s)", getattr(path, "endpoint", "in process"))
+                                self.link, self.peer_timeout_s)
+        self.log.info("direct data path open (%s link, %s)", self.link, getattr(path, "endpoint", "in process"))
         n, chunk, per_step = clock.committed + 1, 64, None
         while n <= clock.n_steps:
             m = clock.limit(n, chunk)
@@ -546,6 +560,7 @@ class Schwarz:
             "loop_seconds": loop_seconds,
             "transport": self.fe.transport,
             "schwarz_mode": self.mode,
+            "peer_link": self.link,
             "schwarz_variant": "jacobi (exact, one exchange per step)" if self.mode == "peer" else case.schwarz.variant,
             "gamma1_layers": len(self.pd_info.layers[f.pd_in].nodes),
             "gamma2_layers": len(self.fe_info.layers[f.fe_in].nodes),

@@ -92,6 +92,10 @@ def build_pd(case: Case, role: str = "reference", name: str | None = None, layou
         n_fict = case.pd.fictitious_layers if case.pd.fictitious_layers is not None else reach
     x = np.concatenate([-dx * np.arange(n_fict, 0, -1), real])
     m, k = pd_bar_matrices(x, dx, case.material.E, case.geometry.A, case.material.rho, delta, case.pd.partial_volumes)
+    if role == "schwarz" and case.pd.transition_length > 0:  # graded zone from the coupling edge (solvers/transition.py)
+        from pdfe.solvers.transition import schwarz_pd_stiffness
+
+        k = schwarz_pd_stiffness(case, x, n_fict + int(lay.pd_input[-1]))
     fixed = list(range(n_fict))
     if n_fict and case.pd.fix_x0:
         fixed.append(n_fict)

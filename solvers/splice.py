@@ -180,6 +180,10 @@ def splice_matrices(case: Case, variant: str | None = None, fe_volume: str | Non
         raise ValueError(f"splice.variant = {variant!r} is not valid; valid: {', '.join(VARIANTS)}")
     E, A, rho = case.material.E, case.geometry.A, case.material.rho
     lay = splice_layout(case)
+    if case.pd.transition_length > 0:  # graded transition zone on the PD part (solvers/transition.py)
+        from pdfe.solvers.transition import splice_matrices_with_zone
+
+        return (*splice_matrices_with_zone(case, lay), lay)
     n_fe, n_pd = lay.n_fe, lay.x_pd.size
     F = n_fe - 1
     m_fe, k_fe = fe_bar_matrices(lay.x_fe, E, A, rho)
@@ -218,6 +222,15 @@ def splice_critical_time_step(mass: np.ndarray, stiffness: sp.spmatrix, free: np
     return 2.0 / math.sqrt(lam.real)
 
 
+def _zone_end(case: Case, lay: SpliceLayout) -> float:
+    """Right end (m) of the coupling zone: the PD nodes bonded to FE nodes, and the transition zone if any."""
+    if case.pd.transition_length > 0:
+        from pdfe.solvers.transition import coupling_zone_end
+
+        return coupling_zone_end(case, lay.x_b)
+    return lay.x_b + lay.delta
+
+
 def build_splice(case: Case, role: str = "reference") -> CentralDifferenceSolver:
     """Monolithic splice solver for ``case``: FE node x = 0 fixed, drive and probe on the PD node x = L.
 
@@ -246,6 +259,6 @@ def build_splice(case: Case, role: str = "reference") -> CentralDifferenceSolver
         probes=[tip],
         subdomains={"fe": ("fe", np.arange(n_fe)), "pd": ("pd", np.arange(n_fe, x.size))},
         dt_critical=splice_critical_time_step(mass, K, free),
-        coupling_zone=(lay.x_b - lay.delta, lay.x_b + lay.delta),
+        coupling_zone=(lay.x_b - lay.delta, _zone_end(case, lay)),
         config_digest=case_digest(case),
     )

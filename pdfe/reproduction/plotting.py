@@ -240,6 +240,16 @@ def plot_metric(summary: dict, out: Path, name: str | None = None) -> list[Path]
             pos = {c: i for i, c in enumerate(dict.fromkeys(cats))}
             axx.semilogy([pos[str(x)] for x, _ in good], [y for _, y in good], "o-")
             axx.set_xticks(list(pos.values()), list(pos.keys()))
+        elif len(axes) > 1:  # one line per combination of the other axes' values
+            others = [a["name"] for a in axes[1:]]
+            groups: dict[str, list] = {}
+            for r, x in zip(runs, xs):
+                y = r["metrics"].get(met)
+                if r["status"] == "ok" and isinstance(y, (int, float)) and y and math.isfinite(y):
+                    groups.setdefault(", ".join(f"{o}={r['params'].get(o)}" for o in others), []).append((_axis_number(x), y))
+            for lab, g in groups.items():
+                axx.loglog([p[0] for p in g], [p[1] for p in g], "o-", label=lab)
+            axx.legend(fontsize=6)
         else:
             axx.loglog([_axis_number(x) for x, _ in good], [y for _, y in good], "o-")
             for x, y, s in pts:

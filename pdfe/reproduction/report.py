@@ -170,6 +170,7 @@ def _side_by_side(S: dict, root: Path, refd: dict) -> list[str]:
     sp = S.get("splice_mesh_wave")
     r5 = next((r["metrics"].get("reflected_amplitude_R") for r in _runs(sp) if r["status"] == "ok" and isinstance(r["params"].get("dx"), list) and abs(r["params"]["dx"][0] - 5e-4) < 1e-12), None)
     w(f"| Fig. 15: Splice R at dx = 5e-4 | 0.65e-9 m (0.00065 %) | {_g(r5)} m ({_g(r5 and 100 * r5 / PAPER_MAIN_AMPLITUDE)} %); all meshes: {', '.join(f'{_g(v)} ({lab})' for lab, v in _series(sp, 'reflected_amplitude_R'))} | differs ~{_g(r5 and r5 / 0.65e-9, '.0f')}x: at 79.5e3 rad/s the impedance mismatch alone gives A1 dv/(2v) of that size (R estimate column below) |")
+    L += _transition_row(S)
     sv = S.get("splice_mesh_vibration")
     w(f"| Fig. 14: Splice case 1, mesh | oscillation around PD, no gain 5e-4 -> 2.5e-4 | tip error {', '.join(f'{_g(v)} ({lab})' for lab, v in _series(sv, 'tip_error'))}; at 22.3 ms {', '.join(f'{_g(v)}' for _, v in _series(sv, 'tip_error_22.3ms'))} | see the figure; the error is the FE half's mesh dispersion |")
     dj = root / "dispersion" / "dispersion.json"
@@ -178,6 +179,22 @@ def _side_by_side(S: dict, root: Path, refd: dict) -> list[str]:
         w(f"| Fig. 1: PD dispersion | eq. 27 | simulated ring waves match the discrete relation to {_g(dd['max_rel_dev_sim_vs_discrete'])}; at k delta / 2 pi = 0.107 (case 2): eq. 27 {_g(dd['case2_v_eq27'], '.4f')}, discrete {_g(dd['case2_v_pd_discrete'], '.4f')} c0 | agrees at long waves; the discrete grid departs from eq. 27 at short waves |")
     w("")
     return L
+
+
+def _transition_row(S: dict) -> list[str]:
+    """Issue 12: the graded PD-to-FE transition zone against the paper's figures (docs/transition.md)."""
+    tz = S.get("transition_frequency_wave")
+    if not tz:
+        return []
+    rz = {(r["params"]["omega"], r["params"]["dx"][0], r["params"]["transition_length"]): r["metrics"].get("reflected_amplitude_R")
+          for r in _runs(tz) if r["status"] == "ok"}
+    w0 = 79.5e3
+    cells = [f"dx={dx:g}: sharp {_g(rz.get((w0, dx, 0.0)))}, zone {_g(rz.get((w0, dx, 0.1)))}" for dx in (1e-3, 5e-4) if (w0, dx, 0.1) in rz]
+    band = [f"{w / w0:g} omega: {_g(rz.get((w, 1e-3, 0.0)))} / {_g(rz.get((w, 1e-3, 0.1)))}" for w in (w0 / 2, 2 * w0) if (w, 1e-3, 0.1) in rz]
+    return [f"| Figs. 10, 13, 15 with the graded transition zone (Splice, l = 0.1 m, equal spacing) | 3.9e-9 m (Arlequin, Schwarz), 0.65e-9 m (Splice, dx = 5e-4) | "
+            f"R at SPEC's omega: {'; '.join(cells)} m; sharp / zone at dx = 1e-3: {'; '.join(band)} m | below the paper's figures: the zone removes the "
+            "FE/PD dispersion mismatch of the sharp junction; what remains (~3e-10 m) is PD's long-wave modulus E (1 - 2.5e-5) against FE's E, "
+            "r0 c1 = 3.1e-10 m (docs/transition.md) |"]
 
 
 def _floor_section() -> list[str]:

@@ -218,6 +218,12 @@ def check_conclusions(root, full: bool = False) -> None:
     # Fig. 14: Splice case 1 follows PD and does not get worse with refinement
     sp = _metric_list(S.read_summary(root / "splice_mesh_vibration"), "tip_error")
     assert max(sp) < 0.01 and sp[-1] <= sp[0]
+    # Issue 12: the graded transition zone (0.1 m) reflects >= 10x less than the sharp junction from omega/4 up
+    tz = {(r["params"]["omega"], r["params"]["dx"][0], r["params"]["transition_length"]): r["metrics"]["reflected_amplitude_R"]
+          for r in S.read_summary(root / "transition_frequency_wave")["runs"]}
+    for (w, dx, length), R in tz.items():
+        if length > 0 and w >= 79.5e3 / 4:
+            assert R <= tz[(w, dx, 0.0)] / 10, (w, dx, R, tz[(w, dx, 0.0)])
     # Fig. 1: simulated waves follow the discrete relation; eq. 27 within 1 % at case 2
     d = json.loads((root / "dispersion" / "dispersion.json").read_text())
     assert d["max_rel_dev_sim_vs_discrete"] < 1e-6
