@@ -65,27 +65,28 @@ def available_bytes() -> int:
     return max(0, min(rooms))
 
 
-def estimate(L: float, fe_dx: float, pd_dx: float, horizon_factor: float, n_steps: int, n_snapshots: int) -> dict[str, float]:
-    """Bytes a run of the bar cases needs, by part, and the largest part's name."""
-    n_pd = L / pd_dx + 1
-    n_fe = L / fe_dx + 1
-    neighbours = 2 * math.floor(horizon_factor + 0.5 + 1e-12) + 1  # nonzeros per PD row
+def estimate(pd_nodes: float, fe_nodes: float, pd_row_nnz: float, fe_row_nnz: float, dim: int, n_steps: int, n_snapshots: int) -> dict[str, float]:
+    """Bytes a run needs, by part (the driving field's name as key): the PD and FE parts (stiffness
+    three times in CSR, a dozen state vectors, a reference of the same size), the per-commit
+    histories, the snapshots."""
+    pd_dofs, fe_dofs = pd_nodes * dim, fe_nodes * dim
     parts = {
-        "pd.dx": 2 * n_pd * (3 * 12 * neighbours + 12 * 8),  # the run's PD part and a PD reference
-        "fe.dx": 2 * n_fe * (3 * 12 * 3 + 12 * 8),
-        "time.t_end / time.dt": 3 * (n_steps + 1) * 8 * 8,  # history rows of two solvers and a reference
-        "time.snapshot_times": 2 * n_snapshots * (n_pd + n_fe) * 8,
+        "pd.dx": 2 * pd_dofs * (3 * 12 * pd_row_nnz + 12 * 8),
+        "fe.dx": 2 * fe_dofs * (3 * 12 * fe_row_nnz + 12 * 8),
+        "time.t_end / time.dt": 3 * (n_steps + 1) * 8 * 8,
+        "time.snapshot_times": 2 * n_snapshots * (pd_dofs + fe_dofs) * 8,
     }
     parts["total"] = sum(parts.values())
     return parts
 
 
-def check(L: float, fe_dx: float, pd_dx: float, horizon_factor: float, dt: float, t_end: float, n_snapshots: int) -> None:
+def check_run(pd_nodes: float, fe_nodes: float, pd_row_nnz: float, fe_row_nnz: float, dim: int,
+              dt: float, t_end: float, n_snapshots: int) -> None:
     """Raise ValueError naming the field when the run takes too many steps or more memory than the machine has."""
     steps = t_end / dt
     if not steps <= MAX_STEPS:
         raise ValueError(f"time.t_end / time.dt = {t_end:g} s / {dt:g} s = {steps:.3g} steps; a run may take at most {MAX_STEPS:.0e} steps")
-    parts = estimate(L, fe_dx, pd_dx, horizon_factor, int(steps), n_snapshots)
+    parts = estimate(pd_nodes, fe_nodes, pd_row_nnz, fe_row_nnz, dim, int(steps), n_snapshots)
     have = MEMORY_SHARE * available_bytes()
     if parts["total"] > have:
         field = max((k for k in parts if k != "total"), key=parts.get)
@@ -93,3 +94,9 @@ def check(L: float, fe_dx: float, pd_dx: float, horizon_factor: float, dt: float
             f"the run would need about {parts['total'] / 2**30:.3g} GiB of memory (mostly from {field}: {parts[field] / 2**30:.3g} GiB), "
             f"more than the {have / 2**30:.3g} GiB this machine has available; coarsen {field.split(' ')[0]} or shorten the run"
         )
+
+
+def check(L: float, fe_dx: float, pd_dx: float, horizon_factor: float, dt: float, t_end: float, n_snapshots: int) -> None:
+    """:func:`check_run` for a bar of length L (m)."""
+    neighbours = 2 * math.floor(horizon_factor + 0.5 + 1e-12) + 1  # nonzeros per PD row
+    check_run(L / pd_dx + 1, L / fe_dx + 1, neighbours, 3, 1, dt, t_end, n_snapshots)

@@ -11,12 +11,13 @@ import tomli_w
 from pydantic import ValidationError
 
 from pdfe.cases.errors import CaseError, format_validation_error, read_toml
+from pdfe.cases.plate_schema import PlateCase
 from pdfe.cases.schema import Case
 
 __all__ = ["BUILTIN", "DEFAULT_CASE", "CaseError", "apply_overrides", "case_digest", "case_to_toml", "load_case", "validate_case"]
 
 CASES_DIR = Path(__file__).resolve().parent
-BUILTIN = {"free_vibration": CASES_DIR / "free_vibration.toml", "wave_propagation": CASES_DIR / "wave_propagation.toml"}
+BUILTIN = {n: CASES_DIR / f"{n}.toml" for n in ("free_vibration", "wave_propagation", "plate_wave", "plate_point_source")}
 DEFAULT_CASE = "wave_propagation"
 
 #: fields that older versions wrote into case.toml and that no longer exist: dropped on load
@@ -77,10 +78,15 @@ def apply_overrides(data: dict, overrides: list[str]) -> dict:
     return data
 
 
-def validate_case(data: dict, source: str = "<dict>") -> Case:
-    """Validate a raw dict into a :class:`Case`, raising :class:`CaseError` with dotted paths."""
+def validate_case(data: dict, source: str = "<dict>") -> Case | PlateCase:
+    """Validate a raw dict into a :class:`Case` (a bar) or, with ``dim = 2``, a :class:`PlateCase`,
+    raising :class:`CaseError` with dotted paths."""
     try:
-        return Case.model_validate(data)
+        if data.get("dim", 1) == 2:
+            return PlateCase.model_validate(data)
+        if data.get("dim", 1) != 1:
+            raise CaseError(f"invalid case {source}:\n  dim = {data.get('dim')!r}: 1 (a bar; may be left out) or 2 (a plate)")
+        return Case.model_validate({k: v for k, v in data.items() if k != "dim"})
     except ValidationError as err:
         raise CaseError(format_validation_error(err, f"case {source}")) from None
 

@@ -93,6 +93,10 @@ def compute_metrics(case: Case, method: str, res: dict, zone: tuple[float, float
     the travelling wave before it reaches x = 0 and, for coupled methods, R and the transmitted
     error against the references (``zone`` is the coupling zone, m).
     """
+    if getattr(case, "dim", 1) == 2:
+        from pdfe.coupling_manager.plate_metrics import plate_metrics
+
+        return plate_metrics(case, method, res, zone)
     out: dict = {}
     t = res["t"]
     coupled = method not in ("fe", "pd")

@@ -9,6 +9,7 @@ of ``result.npz``.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Protocol
 
@@ -86,12 +87,16 @@ class Recorder:
         if n_rows and rows[-1] != n_rows - 1:
             rows = np.append(rows, n_rows - 1)
         out: dict[str, np.ndarray] = {"t": hist[0]["t"][rows]}
-        L = case.geometry.L
+        L = getattr(case.geometry, "L", math.nan)
         tip = None
         for info, h in zip(self.infos, hist):
             if info.dim == 1 and h["probes"].shape[1] and np.isclose(info.x[:, 0].max(), L):
                 tip = h["probes"][rows, 0]
         out["tip_u"] = tip if tip is not None else np.full(rows.size, np.nan)
+        for info, h in zip(self.infos, hist):  # plates: each solver's probe dofs (the factory says which)
+            if info.dim > 1 and h["probes"].shape[1]:
+                for sub in info.subdomains.values():
+                    out[f"probes_{sub.model}"] = h["probes"][rows]
         kin = sum(h["kinetic"][rows] for h in hist)
         strain = sum(h["strain"][rows] for h in hist)
         out["energy_kinetic"], out["energy_strain"], out["energy"] = kin, strain, kin + strain

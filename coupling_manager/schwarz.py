@@ -113,6 +113,8 @@ class Interface:
 
 def couple(case: Case, fe: SolverInfo, pd: SolverInfo) -> Interface:
     """Check both solvers against the case (configuration agreement) and build the interface maps."""
+    if getattr(case, "dim", 1) == 2:
+        return _couple_plate(case, fe, pd)
     sub = case.schwarz.fe_substeps
     _check_agreement(case, "FE", fe, sub * case.time.dt)
     _check_agreement(case, "PD", pd, case.time.dt)
@@ -138,6 +140,24 @@ def couple(case: Case, fe: SolverInfo, pd: SolverInfo) -> Interface:
 
         zone = (zone[0], max(zone[1], coupling_zone_end(case, float(x[pd_in].max()) + 0.5 * case.pd_dx)))
     return Interface(fe_in, fe_out, pd_in, pd_out, w_fe, w_pd, zone)
+
+
+def _couple_plate(case, fe: SolverInfo, pd: SolverInfo) -> Interface:
+    """:func:`couple` for a plate case (``coupling_manager.plate_coupling``)."""
+    from pdfe.coupling_manager.plate_coupling import check_plate_layer, check_plate_solver, plate_maps
+    from pdfe.solvers.plate_partition import plate_layout
+
+    check_plate_solver(case, "FE", fe, case.time.dt, CouplingError)
+    check_plate_solver(case, "PD", pd, case.time.dt, CouplingError)
+    names = {}
+    for who, info in (("FE", fe), ("PD", pd)):
+        for role in ("input", "output"):
+            names[who, role] = _single_layer(info, role)
+            check_plate_layer(case, who, info, names[who, role], CouplingError)
+        _check_digest(case, who, info)
+    fe_in, fe_out, pd_in, pd_out = names["FE", "input"], names["FE", "output"], names["PD", "input"], names["PD", "output"]
+    w_fe, w_pd = plate_maps(case, fe, pd, fe_in, fe_out, pd_in, pd_out, CouplingError)
+    return Interface(fe_in, fe_out, pd_in, pd_out, w_fe, w_pd, plate_layout(case).zone)
 
 
 def _endpoint(s: Solver | Endpoint, name: str) -> Endpoint:
@@ -417,8 +437,8 @@ class Schwarz:
     # -- peer mode: the solvers exchange directly, the manager supervises in chunks ----------------
     def _direct(self, clock: StepClock) -> dict[str, float]:
         f = self.ifc
-        fe_shape = (len(self.fe_info.layers[f.fe_out].nodes), 1)
-        pd_shape = (len(self.pd_info.layers[f.pd_out].nodes), 1)
+        fe_shape = (len(self.fe_info.layers[f.fe_out].nodes), self.fe_info.dim)
+        pd_shape = (len(self.pd_info.layers[f.pd_out].nodes), self.pd_info.dim)
         path = open_direct_path(self.fe, self.pd, (f.fe_out, f.fe_in, f.w_fe, pd_shape), (f.pd_out, f.pd_in, f.w_pd, fe_shape),
                                 self.link, self.peer_timeout_s)
         self.log.info("direct data path open (%s link, %s)", self.link, getattr(path, "endpoint", "in process"))

@@ -46,6 +46,10 @@ def build_fe(case: Case, role: str = "reference", name: str | None = None, layou
     node sets, computed from the case when not given) names its Gamma_2 input and output layers.
     """
     check_role(role, kind="fe")
+    if getattr(case, "dim", 1) == 2:
+        from pdfe.solvers.plate_factory import build_fe_plate_solver
+
+        return build_fe_plate_solver(case, role, name, layout)
     xg = fe_lattice(case)
     layers: dict[str, tuple[str, np.ndarray]] = {}
     if role == "reference":
@@ -76,6 +80,10 @@ def build_fe(case: Case, role: str = "reference", name: str | None = None, layou
 def build_pd(case: Case, role: str = "reference", name: str | None = None, layout: SchwarzLayout | None = None) -> LumpedLinearSolver:
     """Bond-based PD bar solver (partial volumes, fictitious fixed layer) for the whole bar or its Schwarz subdomain."""
     check_role(role, kind="pd")
+    if getattr(case, "dim", 1) == 2:
+        from pdfe.solvers.plate_factory import build_pd_plate_solver
+
+        return build_pd_plate_solver(case, role, name, layout)
     dx = case.pd_dx
     delta = case.delta
     xg = pd_lattice(case)

@@ -48,6 +48,14 @@ class Drive:
     du: Callable[[float], float]
 
 
+@dataclass(frozen=True)
+class Load:
+    """A time-dependent external force ``force * g(t)`` (N per dof; g dimensionless), e.g. a body-force source."""
+
+    force: np.ndarray
+    g: Callable[[float], float]
+
+
 @dataclass
 class State:
     """Displacement (m), velocity (m/s), acceleration (m/s^2) per dof, and the strain energy (J)."""
@@ -154,6 +162,7 @@ class LumpedLinearSolver(Solver, Checkpointing):
     probes: dofs whose displacement is recorded at every commit.
     subdomains: ``{name: (model, node indices)}`` for output (default: all nodes, model=kind).
     f_ext: constant external forces (N) per dof, default zero.
+    load: optional time-dependent external force (:class:`Load`), added to ``f_ext``.
     dt_critical: largest stable step (s); computed by the integrator when None.
     coupling_zone: x range (m) of a monolithic coupling's zone, reported by :meth:`describe`.
     config_digest: sha256 of the configuration the solver was built from (reported at the handshake).
@@ -178,6 +187,7 @@ class LumpedLinearSolver(Solver, Checkpointing):
         probes: list[int] | None = None,
         subdomains: Mapping[str, tuple[str, np.ndarray]] | None = None,
         f_ext: np.ndarray | None = None,
+        load: Load | None = None,
         dt_critical: float | None = None,
         coupling_zone: tuple[float, float] | None = None,
         config_digest: str = "",
@@ -202,6 +212,12 @@ class LumpedLinearSolver(Solver, Checkpointing):
         self._setup_layers(dict(layers or {}))
         self._split_stiffness()
         self.f_ext = None if f_ext is None else np.asarray(f_ext, dtype=float)
+        self.load = load
+        if load is not None:
+            if np.shape(load.force) != (n,):
+                raise ValueError(f"{name}: load force has shape {list(np.shape(load.force))}, expected [{n}] (one per dof)")
+            self._f_base = np.zeros(n) if self.f_ext is None else self.f_ext.copy()
+            self.f_ext = self._f_base.copy()
         self.dt_critical = self._critical_dt() if dt_critical is None else float(dt_critical)
         self._init_state(u0, v0)
         self.probes = np.asarray(probes or [], dtype=np.int64)
@@ -280,6 +296,7 @@ class LumpedLinearSolver(Solver, Checkpointing):
         self._f = np.zeros(n)
         self._tmp = np.zeros(n)
         self._presc_vals = self._c.u[self._presc_idx].copy()
+        self._load_at(0.0)
         self._accel(self._c)
         self.step_index = 0
         self.t = 0.0
@@ -302,6 +319,12 @@ class LumpedLinearSolver(Solver, Checkpointing):
         if self.f_ext is not None:
             np.subtract(f, self.f_ext, out=f)
         np.multiply(f, self._neg_inv_m, out=s.a)
+
+    def _load_at(self, t: float) -> None:
+        """Set the external force (N) to its value at ``t`` (s) when it depends on time."""
+        if self.load is not None:
+            np.multiply(self.load.force, self.load.g(t), out=self.f_ext)
+            self.f_ext += self._f_base
 
     def _drive_value(self, t: float) -> None:
         """Write the drive's displacement at ``t`` (s) into the prescribed values."""

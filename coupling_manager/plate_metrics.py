@@ -1,0 +1,93 @@
+"""SPEC "2D" metrics of a plate run (displacements in m, Euclidean norm of the 2-vector).
+
+* R: max over PD nodes with x > x_I + delta (and farther than ``metrics.edge_exclusion`` from the
+  edges y = 0, Ly) of |u_c - u_PD,ref| at the reflection time, the reference being full PD on the
+  same grid; also relative to the incident amplitude (the drive's A, or the largest |u| the PD
+  reference records at the interface point (x_I, y_c)).
+* T: the same over FE nodes with x < x_I - delta against the full-FE reference, with the
+  difference of the two references themselves on the same nodes (most of T is the models'
+  difference, not the coupling's).
+* energy: the run's total energy (J) at its end against the PD reference's.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from pdfe.coupling_manager.metrics import snapshot_at
+
+
+def match_nodes(x_a: np.ndarray, x_b: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """Indices (ia, ib) of the nodes of ``x_a`` and ``x_b`` ([n, 2], m) at the same place (within tol, m)."""
+    qa, qb = np.rint(x_a / tol).astype(np.int64), np.rint(x_b / tol).astype(np.int64)
+    base = int(max(qa.max(initial=0), qb.max(initial=0))) + 1
+    ka, kb = qa[:, 0] * base + qa[:, 1], qb[:, 0] * base + qb[:, 1]
+    _, ia, ib = np.intersect1d(ka, kb, return_indices=True)
+    return ia, ib
+
+
+def max_difference(x: np.ndarray, u: np.ndarray, x_ref: np.ndarray, u_ref: np.ndarray, where: np.ndarray, tol: float) -> float:
+    """max |u - u_ref| (m) over the nodes of x selected by ``where`` that the reference also has."""
+    ia, ib = match_nodes(x[where], x_ref, tol)
+    if ia.size == 0:
+        return math.nan
+    return float(np.max(np.linalg.norm(u[where][ia] - u_ref[ib], axis=1)))
+
+
+def _reference(case, model: str) -> dict:
+    from pdfe.coupling_manager.references import reference_result
+
+    return reference_result(case, model)
+
+
+def incident_amplitude(case, pd_ref: dict) -> float:
+    """The incident wave's amplitude (m): the drive's A, or max |u| of the PD reference at (x_I, y_c)."""
+    if case.loading.drive is not None:
+        return abs(case.loading.drive.amplitude)
+    p = np.asarray(pd_ref.get("probes_pd", np.zeros((0, 0))))
+    if p.shape[1] < 4:
+        return math.nan
+    return float(np.max(np.hypot(p[:, 2], p[:, 3])))
+
+
+def plate_metrics(case, method: str, res: dict, zone: tuple[float, float] | None) -> dict:
+    """R, T, the references' own difference and the energy balance of a plate run (see the module docstring)."""
+    out: dict = {}
+    coupled = method not in ("fe", "pd")
+    t_r = case.metrics.reflection_time or case.time.t_end
+    snaps = np.asarray(res.get("snapshot_t", []))
+    e = np.asarray(res.get("energy", []))
+    if e.size:
+        out["energy_final"] = float(e[-1])
+        out["energy_max"] = float(e.max())
+    if not coupled or snaps.size == 0 or np.min(np.abs(snaps - t_r)) > case.time.dt:
+        return out
+    xi, delta, tol = case.coupling.x_interface, case.delta, 1e-3 * case.pd.dx
+    ex, Ly = case.metrics.edge_exclusion, case.geometry.Ly
+    pd_ref = _reference(case, "pd")
+    if "x_pd" in res:
+        x, u = snapshot_at(res, "pd", t_r)
+        xr, ur = snapshot_at(pd_ref, "pd", t_r)
+        where = (x[:, 0] > xi + delta + tol) & (x[:, 1] >= ex - tol) & (x[:, 1] <= Ly - ex + tol)
+        out["reflected_amplitude_R"] = max_difference(x, u, xr, ur, where, tol)
+        amp = incident_amplitude(case, pd_ref)
+        out["incident_amplitude"] = amp
+        out["reflected_amplitude_R_relative"] = out["reflected_amplitude_R"] / amp if amp else math.nan
+        if pd_ref["energy"].size:
+            out["energy_final_pd_reference"] = float(pd_ref["energy"][-1])
+            if e.size:
+                out["energy_final_relative_to_pd_reference"] = float(e[-1] / pd_ref["energy"][-1] - 1.0)
+    if "x_fe" in res:
+        fe_ref = _reference(case, "fe")
+        x, u = snapshot_at(res, "fe", t_r)
+        xr, ur = snapshot_at(fe_ref, "fe", t_r)
+        where = x[:, 0] < xi - delta - tol
+        out["transmitted_error"] = max_difference(x, u, xr, ur, where, tol)
+        xp, up = snapshot_at(pd_ref, "pd", t_r)
+        out["references_difference"] = max_difference(xr, ur, xp, up, xr[:, 0] < xi - delta - tol, tol)
+    out["metric_time"] = float(t_r)
+    if zone is not None:
+        out["coupling_zone"] = [float(zone[0]), float(zone[1])]
+    return out

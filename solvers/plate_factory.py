@@ -1,0 +1,116 @@
+"""Build FE and PD plate solvers for a plate case (``dim = 2``): whole-plate references and the
+Schwarz subdomains of ``solvers.plate_partition``.
+
+Every solver is a :class:`~pdfe.solvers.central_difference.CentralDifferenceSolver` on nodes
+``[n, 2]`` (m) with interleaved dofs (u_x, u_y per node): the edge x = 0 fixed (PD: with
+fictitious fixed columns within the horizon, as on the bar), an edge drive on the u_x dofs
+(u_y free), a body-force source as a time-dependent external force. ``solvers.factory``
+dispatches here on ``case.dim``; the roles are the bar's.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from pdfe.solvers.central_difference import CentralDifferenceSolver
+from pdfe.solvers.fe_plate import build_fe_plate
+from pdfe.solvers.lumped import Drive, Load
+from pdfe.solvers.pd_plate import build_pd_plate, dofs_of
+from pdfe.solvers.plate_partition import PlateLayout, plate_layout
+
+
+def _gauss(amplitude: float, t0: float, tau: float):
+    """u(t) = A exp(-((t - t0) / tau)^2) and its derivative (units of A, per s)."""
+    def u(t: float) -> float:
+        return amplitude * math.exp(-(((t - t0) / tau) ** 2))
+
+    def du(t: float) -> float:
+        return -2.0 * (t - t0) / tau**2 * u(t)
+
+    return u, du
+
+
+def edge_drive(case, x: np.ndarray, depth: float) -> Drive | None:
+    """The case's prescribed u_x(t) (m) on the nodes within ``depth`` (m) of x = Lx, or None."""
+    d = case.loading.drive
+    if d is None:
+        return None
+    nodes = np.flatnonzero(x[:, 0] >= case.geometry.Lx - depth - 1e-9 * case.geometry.Lx)
+    if nodes.size == 0:
+        return None
+    u, du = _gauss(d.amplitude, d.t0, d.tau)
+    return Drive(tuple(int(i) for i in dofs_of(nodes, 2, (0,))), u, du)
+
+
+def point_source(case, x: np.ndarray, volume: np.ndarray) -> Load | None:
+    """The case's body force b_x (N/m^3) times each node's volume (m^3): a force (N) on u_x, or None."""
+    s = case.loading.source
+    if s is None:
+        return None
+    r2 = (x[:, 0] - s.xc) ** 2 + (x[:, 1] - s.yc) ** 2
+    f = np.zeros(x.shape[0] * 2)
+    f[0::2] = s.B * np.exp(-r2 / s.r0**2) * volume
+    f[np.abs(f) < 1e-300] = 0.0
+    g, _ = _gauss(1.0, s.t0, s.tau)
+    return Load(f, g)
+
+
+def probe_points(case) -> list[tuple[float, float]]:
+    """Where a plate solver records u_x and u_y at every commit (m): the source centre (or the
+    driven edge's mid-point) and the interface's point at the same height."""
+    s = case.loading.source
+    y = s.yc if s is not None else 0.5 * case.geometry.Ly
+    first = (s.xc, s.yc) if s is not None else (case.geometry.Lx, y)
+    return [first, (case.coupling.x_interface, y)]
+
+
+def _probes(x: np.ndarray, case) -> list[int]:
+    """Both dofs of the node at each :func:`probe_points` point this solver holds (within 1e-9 Lx)."""
+    out = []
+    for target in probe_points(case):
+        d = np.hypot(x[:, 0] - target[0], x[:, 1] - target[1])
+        i = int(np.argmin(d))
+        if d[i] <= 1e-9 * case.geometry.Lx:
+            out += [2 * i, 2 * i + 1]
+    return out
+
+
+def build_fe_plate_solver(case, role: str = "reference", name: str | None = None, layout: PlateLayout | None = None) -> CentralDifferenceSolver:
+    """Plane-stress FE plate (scikit-fem, lumped mass): the whole plate, or the FE Schwarz subdomain [0, x_I + n2 dx_FE]."""
+    from pdfe.cases.loader import case_digest
+
+    g, mat = case.geometry, case.material
+    lay = None if role == "reference" else (layout or plate_layout(case))
+    length = g.Lx if lay is None else lay.fe_x_end
+    p = build_fe_plate(length, g.Ly, case.fe.dx, mat.E, mat.rho, g.h, mat.nu, case.fe.element, periodic_y=g.periodic_y, fix_x0=True)
+    x = p.x
+    return CentralDifferenceSolver(
+        kind="fe", name=name or f"fe-{role}", x=x, mass=p.mass, stiffness=p.stiffness, dt=case.time.dt,
+        fixed=p.fixed_dofs, layers={} if lay is None else lay.fe_layers(x),
+        drive=edge_drive(case, x, 0.0) if lay is None else None,
+        load=point_source(case, x, p.mass[0::2] / mat.rho),
+        probes=_probes(x, case), subdomains={"fe": ("fe", np.arange(x.shape[0]))}, config_digest=case_digest(case),
+    )
+
+
+def build_pd_plate_solver(case, role: str = "reference", name: str | None = None, layout: PlateLayout | None = None) -> CentralDifferenceSolver:
+    """Bond-based PD plate: the whole plate (fictitious fixed columns left of x = 0) or the PD
+    Schwarz subdomain [x_I - (n1 - 1) dx, Lx]; the drive on the nodes within delta of x = Lx."""
+    from pdfe.cases.loader import case_digest
+
+    g, mat, pd = case.geometry, case.material, case.pd
+    lay = None if role == "reference" else (layout or plate_layout(case))
+    x0 = 0.0 if lay is None else lay.pd_x_start
+    p = build_pd_plate(g.Lx - x0, g.Ly, pd.dx, mat.E, mat.rho, g.h, pd.horizon_factor, periodic_y=g.periodic_y,
+                       fix_x0=lay is None, x0=x0, partial_areas=pd.partial_areas, surface=pd.surface_correction,
+                       calibration=None if pd.calibration == "none" else pd.calibration, form=pd.micromodulus)
+    x = p.x
+    real = np.flatnonzero(x[:, 0] > -1e-9 * g.Lx)
+    return CentralDifferenceSolver(
+        kind="pd", name=name or f"pd-{role}", x=x, mass=p.mass, stiffness=p.stiffness, dt=case.time.dt,
+        fixed=p.fixed_dofs, layers={} if lay is None else lay.pd_layers(x),
+        drive=edge_drive(case, x, p.delta), load=point_source(case, x, np.full(x.shape[0], p.volume)),
+        probes=_probes(x, case), subdomains={"pd": ("pd", real)}, config_digest=case_digest(case),
+    )
