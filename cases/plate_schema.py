@@ -82,9 +82,11 @@ class PlatePD(_Strict):
 
 
 class PlateCoupling(_Strict):
-    """FE on x <= x_I, PD on x > x_I (the straight interface x = x_I)."""
+    """FE on x <= x_I, PD on x > x_I (the straight interface x = x_I); the graded zone's shape."""
 
     x_interface: float = Field(gt=0, description="interface x_I (m), snapped down to an FE column")
+    zone_length: float = Field(0.03, ge=0, description="method zone: length (m) over which PD bonds fade into FE quads left of x_I (0: a step)")
+    zone_profile: Literal["cosine", "linear"] = Field("cosine", description="method zone: shape of the fade")
 
 
 class PlateSchwarz(_Strict):

@@ -154,7 +154,12 @@ def write_result_dir(
     the run, ``also`` those written elsewhere, e.g. the restart file) last."""
     out.mkdir(parents=True, exist_ok=True)
     extra_files = dict(extra_files or {})
-    metrics = {**metrics, "files": sorted(set(RESULT_FILES) | set(extra_files) | set(also or ()))}
+    also = list(also or ())
+    if getattr(case, "dim", 1) == 2:  # a plate: the snapshots as a VTK time series (ParaView)
+        from pdfe.coupling_manager.vtk_output import write_vtk_series
+
+        also += write_vtk_series(out, arrays, min(case.fe.dx, case.pd.dx))
+    metrics = {**metrics, "files": sorted(set(RESULT_FILES) | set(extra_files) | set(also))}
 
     def _atomic(name: str, writer) -> None:
         tmp = out / f".{name}.tmp"

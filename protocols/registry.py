@@ -28,6 +28,7 @@ BUILT_IN = {
     "pd": ("pdfe.solvers.factory", "build_pd"),
     "arlequin": ("pdfe.solvers.arlequin", "build_arlequin"),
     "splice": ("pdfe.solvers.splice", "build_splice"),
+    "zone": ("pdfe.solvers.plate_zone", "build_zone"),
 }
 
 

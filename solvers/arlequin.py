@@ -36,7 +36,7 @@ import scipy.sparse as sp
 from pdfe.cases.schema import Case
 from pdfe.cases.loader import case_digest
 from pdfe.solvers.central_difference import CentralDifferenceSolver
-from pdfe.solvers.factory import check_role
+from pdfe.solvers.factory import check_dim, check_role
 from pdfe.solvers.fe_bar import element_interpolation
 from pdfe.solvers.grids import end_drive, fe_lattice, initial_displacement, pd_lattice
 from pdfe.solvers.pd_bar import Bonds, bond_stiffness, find_bonds, micromodulus
@@ -295,6 +295,7 @@ def build_arlequin(case: Case, role: str = "reference") -> CentralDifferenceSolv
     the largest stable kappa and the largest stable dt.
     """
     check_role(role, ("reference",), "arlequin")
+    check_dim(case, (1,), "arlequin", "plates run fe, pd, zone or schwarz")
     model = assemble(case)
     free = free_mask(model, case)
     dt = case.time.dt

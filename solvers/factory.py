@@ -29,6 +29,15 @@ def check_role(role: str, allowed: tuple[str, ...] = ROLES, kind: str = "") -> N
         raise ValueError(f"{who}role {role!r} is not valid; valid roles: {', '.join(allowed)}")
 
 
+def check_dim(case, dims: tuple[int, ...], kind: str, hint: str = "") -> None:
+    """Refuse a case whose dimension this kind of solver does not model, naming the ones it does."""
+    dim = getattr(case, "dim", 1)
+    if dim not in dims:
+        what = {1: "bars (dim = 1)", 2: "plates (dim = 2)"}
+        raise ValueError(f"solver kind {kind!r} models {' and '.join(what[d] for d in dims)}; case {case.name!r} has dim = {dim}"
+                         + (f" ({hint})" if hint else ""))
+
+
 def _integrator(case: Case, role: str, model: str) -> type[LumpedLinearSolver]:
     """Central differences, or Newmark for a Schwarz subdomain configured so."""
     name = getattr(case.schwarz, f"{model}_integrator")

@@ -50,7 +50,7 @@ import scipy.sparse as sp
 from pdfe.cases.schema import Case
 from pdfe.cases.loader import case_digest
 from pdfe.solvers.central_difference import CentralDifferenceSolver
-from pdfe.solvers.factory import check_role
+from pdfe.solvers.factory import check_dim, check_role
 from pdfe.solvers.fe_bar import element_interpolation, fe_bar_matrices
 from pdfe.solvers.grids import end_drive, fe_lattice, initial_displacement, pd_lattice
 from pdfe.solvers.pd_bar import bond_stiffness, find_bonds, max_neighbour_offset, micromodulus, partial_volume
@@ -238,6 +238,7 @@ def build_splice(case: Case, role: str = "reference") -> CentralDifferenceSolver
     nodes whose tributary a PD horizon reaches and the PD nodes that bond to FE nodes.
     """
     check_role(role, ("reference",), "splice")
+    check_dim(case, (1,), "splice", "plates run fe, pd, zone or schwarz")
     mass, K, lay = splice_matrices(case)
     x = lay.x
     n_fe = lay.n_fe

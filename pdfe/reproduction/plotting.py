@@ -286,6 +286,10 @@ def plot_dispersion(study_dir: Path, out: Path, name: str = "dispersion") -> lis
 def plot_results(dirs: Runs, out: Path, name: str = "plot", labels: list[str] | None = None, reference: bool = True, title: str = "") -> list[Path]:
     """Tip figure for free-vibration results, snapshot figure for driven-wave results."""
     runs = [d if isinstance(d, Result) else read_result(Path(d)) for d in dirs]
+    if getattr(runs[0].case, "dim", 1) == 2:
+        from pdfe.reproduction.plate_plotting import plot_plate
+
+        return plot_plate(runs, Path(out), name=name, reference=reference)
     fn = plot_wave if runs[0].case.loading.drive is not None else plot_tip
     return fn(runs, Path(out), name=name, labels=labels, reference=reference, title=title)
 
