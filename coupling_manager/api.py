@@ -101,6 +101,7 @@ def run(
     checkpoint_every: int | None = None,
     resume: str | Path | None = None,
     kinds: dict[str, str] | None = None,
+    peer_link: str = "auto",
 ) -> Result:
     """Run ``case`` (a :class:`~pdfe.cases.schema.Case`, a built-in name or a TOML path) with ``method``.
 
@@ -110,6 +111,9 @@ def run(
     ``pdfe keys``); the others are launched as processes (``transport='zmq'``) or built in this
     process (``'inproc'``); ``kinds`` names the registered solver kinds to launch for them
     (default ``{"fe": "fe", "pd": "pd"}``). ``mode``: 'auto', 'peer', 'relay' (see :class:`Schwarz`).
+    ``peer_link``: the direct data path between solver processes, 'auto' (shared memory when both
+    were launched here and offer ``peer-shm``, else ipc; TCP to solvers elsewhere) or forced
+    'shm', 'ipc', 'tcp' (benchmarks); ``metrics["peer_link"]`` says which was used.
 
     Returns the :class:`Result` (arrays and metrics in memory). With ``out`` the result directory
     is checked before anything is computed and written at the end (``overwrite`` replaces an
@@ -122,6 +126,8 @@ def run(
     method = check_method(method or DEFAULT_METHOD)
     if transport not in ("zmq", "inproc"):
         raise ValueError(f"transport {transport!r} is not valid; valid: 'zmq', 'inproc'")
+    if peer_link not in ("auto", "shm", "ipc", "tcp"):
+        raise ValueError(f"peer_link {peer_link!r} is not valid; valid: 'auto', 'shm', 'ipc', 'tcp'")
     if checkpoint_every is not None and not 1 <= checkpoint_every <= case.n_steps:
         raise ValueError(f"--checkpoint-every {checkpoint_every}: give a number of steps in 1..{case.n_steps}")
     output = _Output(out, overwrite)
@@ -131,7 +137,7 @@ def run(
         _log_case(case, method)
         cp = _load_resume(resume, case, method)
         if method == "schwarz":
-            outcome = _run_schwarz(case, fe, pd, transport, mode, keys, quiet, peer_timeout_s, pin_cpus, control, output, cp, kinds)
+            outcome = _run_schwarz(case, fe, pd, transport, mode, keys, quiet, peer_timeout_s, pin_cpus, control, output, cp, kinds, peer_link)
         else:
             solver = build_solver(method, case, "reference")  # input errors raise here, before any write
             info = solver.describe()
@@ -195,7 +201,8 @@ def _log_case(case: Case, method: str) -> None:
 
 
 def _run_schwarz(case: Case, fe, pd, transport: str, mode: str, keys, quiet: bool, peer_timeout_s: float, pin,
-                 control: RunControl, output: _Output, cp: ckpt.Checkpoint | None, kinds: dict[str, str] | None) -> RunOutcome:
+                 control: RunControl, output: _Output, cp: ckpt.Checkpoint | None, kinds: dict[str, str] | None,
+                 peer_link: str = "auto") -> RunOutcome:
     schwarz_layout(case)  # a bad layout is an input error: say so here, not from a child process
     kinds = {"fe": "fe", "pd": "pd", **(kinds or {})}
     for role in kinds:
@@ -211,7 +218,8 @@ def _run_schwarz(case: Case, fe, pd, transport: str, mode: str, keys, quiet: boo
         return coupling.loop(quiet, control, out)
     with solver_processes(case, fe, pd, keys, pin, kinds) as (fe_ep, pd_ep, launched):
         t_setup = time.perf_counter()
-        coupling = Schwarz(fe_ep, pd_ep, case, mode=mode, log=log, local=len(launched) == 2, peer_timeout_s=peer_timeout_s)
+        coupling = Schwarz(fe_ep, pd_ep, case, mode=mode, log=log, local=len(launched) == 2, peer_timeout_s=peer_timeout_s,
+                           peer_link=peer_link)
         if cp is not None:
             coupling.resume_from(cp)
         outcome = coupling.loop(quiet, control, out)

@@ -16,11 +16,11 @@ from typing import Protocol
 
 import numpy as np
 
-from pdfe.protocols.client import SolverFailure, ZmqDirectPath, ZmqEndpoint
+from pdfe.protocols.client import LINKS, SolverFailure, ZmqDirectPath, ZmqEndpoint
 from pdfe.protocols.lifecycle import CAP_CHECKPOINT, CAP_STATE, Solver, SolverInfo, capabilities
 from pdfe.protocols.peer import exchange_steps, run_pair
 
-__all__ = ["DirectPath", "Endpoint", "InprocEndpoint", "SolverFailure", "ZmqEndpoint", "open_direct_path"]
+__all__ = ["DirectPath", "Endpoint", "InprocEndpoint", "SolverFailure", "ZmqEndpoint", "choose_link", "open_direct_path"]
 
 
 class Endpoint(Protocol):
@@ -137,14 +137,33 @@ class InprocDirectPath:
         return {}
 
 
-def open_direct_path(fe: Endpoint, pd: Endpoint, fe_cfg: tuple, pd_cfg: tuple, local: bool, peer_timeout_s: float) -> DirectPath:
+def choose_link(fe: Endpoint, pd: Endpoint, local: bool, want: str = "auto") -> str:
+    """The link of the direct data path: 'inproc' for solver objects; between processes 'shm' when
+    both run on this host (``local``) and offer ``peer-shm``, else 'ipc' on this host, 'tcp' between
+    hosts. ``want`` ('auto', 'shm', 'ipc', 'tcp') forces one; ValueError when it cannot be had."""
+    if want not in ("auto", *LINKS):
+        raise ValueError(f"peer_link {want!r} is not valid; valid: auto, {', '.join(LINKS)}")
+    if fe.transport == pd.transport == "inproc":
+        return "inproc"
+    shm_ok = local and "peer-shm" in fe.capabilities and "peer-shm" in pd.capabilities
+    if want == "auto":
+        return "shm" if shm_ok else ("ipc" if local else "tcp")
+    if want == "shm" and not shm_ok:
+        why = "both solvers to offer capability 'peer-shm'" if local else "both solvers launched on this host"
+        raise ValueError(f"peer_link 'shm' needs {why}")
+    if want == "ipc" and not local:
+        raise ValueError("peer_link 'ipc' needs both solvers launched on this host")
+    return want
+
+
+def open_direct_path(fe: Endpoint, pd: Endpoint, fe_cfg: tuple, pd_cfg: tuple, link: str, peer_timeout_s: float) -> DirectPath:
     """The direct data path between ``fe`` and ``pd`` (both in process, or both over ZeroMQ).
 
     ``*_cfg`` = (send_layer, recv_layer, weights [n_recv_nodes, n_peer_send_nodes], peer_shape);
-    ``local``: both processes run on this host (an ipc link instead of TCP).
+    ``link`` as :func:`choose_link` gives it.
     """
     if fe.transport == pd.transport == "inproc":
         return InprocDirectPath(fe, pd, fe_cfg, pd_cfg)
     if fe.transport == pd.transport == "zmq":
-        return ZmqDirectPath(fe, pd, local, fe_cfg, pd_cfg, peer_timeout_s)
+        return ZmqDirectPath(fe, pd, link, fe_cfg, pd_cfg, peer_timeout_s)
     raise ValueError(f"the direct data path needs both solvers on one transport, got FE {fe.transport!r} and PD {pd.transport!r}")

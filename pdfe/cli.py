@@ -41,6 +41,11 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
         help="Schwarz: 'peer' = explicit solvers exchange directly, 'relay' = the manager carries every iteration "
         "(per-step iterations.log); 'auto' picks peer when both solvers are explicit and relaxation is off",
     )
+    p.add_argument(
+        "--peer-link", choices=("auto", "shm", "ipc", "tcp"), default="auto",
+        help="Schwarz peer mode: the solver-to-solver link ('auto': shared memory between solvers launched here, "
+        "else ipc; TCP to solvers elsewhere)",
+    )
     p.set_defaults(func=_cmd_run)
 
 
@@ -64,7 +69,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     try:
         result = run(case, method, fe=args.fe_endpoint, pd=args.pd_endpoint, transport=args.transport, mode=args.schwarz_mode,
                      keys=args.keys, out=out, overwrite=overwrite, quiet=args.quiet, checkpoint_every=args.checkpoint_every, resume=resume,
-                     kinds={"fe": args.fe_kind, "pd": args.pd_kind})
+                     kinds={"fe": args.fe_kind, "pd": args.pd_kind}, peer_link=args.peer_link)
     except RunFailed as err:
         print(f"pdfe run: run {'interrupted' if err.signum else 'failed'}: {err}", file=sys.stderr)
         return 128 + err.signum if err.signum else EXIT_RUN_FAILED

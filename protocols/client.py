@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import itertools
 import secrets
+import subprocess
 import time
 from typing import Any
 
@@ -68,6 +69,7 @@ class ZmqEndpoint:
         self.info: SolverInfo | None = None
         self.capabilities: frozenset[str] = frozenset()
         self.peer_public_key = ""
+        self.limits: m.Limits | None = None
         self.run_seconds = 0.0  # direct data path: time inside 'run' requests, and waiting for the peer
         self.wait_seconds = 0.0
         self._streamed: list[dict[str, np.ndarray]] = []  # history rows that came with commit/advance replies
@@ -144,6 +146,7 @@ class ZmqEndpoint:
         except ValueError as err:
             raise SolverFailure(self.name, f"hello info does not follow the protocol: {err}", op="hello", code="schema") from None
         self.session, self.capabilities, self.peer_public_key = rep.session, frozenset(rep.capabilities), rep.peer_public_key
+        self.limits = rep.limits
         return self.info, self.capabilities
 
     def describe(self) -> SolverInfo:
@@ -212,8 +215,13 @@ class ZmqEndpoint:
         return _history(arr)
 
     # -- direct data path ------------------------------------------------------------------------
-    def peer_bind(self, local: bool, peer_public_key: str) -> tuple[str, str]:
-        rep, _ = self.request(m.PeerBindRequest(**self._s(), local=local, peer_public_key=peer_public_key), model=m.PeerBindReply)
+    def peer_bind(self, local: bool, peer_public_key: str, shm_capacity: int | None = None) -> tuple[str, str]:
+        """Have the solver open its end of the direct data path; (endpoint, its public key).
+
+        ``shm_capacity`` (float64 values a slot holds; capability ``peer-shm``, with ``local``):
+        a shared-memory link instead of a PAIR socket."""
+        rep, _ = self.request(m.PeerBindRequest(**self._s(), local=local, peer_public_key=peer_public_key, shm_capacity=shm_capacity),
+                              model=m.PeerBindReply)
         return rep.endpoint, rep.public_key
 
     def peer_connect(self, endpoint: str, public_key: str) -> None:
@@ -238,6 +246,15 @@ class ZmqEndpoint:
         if rows is None:
             raise SolverFailure(self.name, "run reply without the history rows of its steps", rep.step, 1, "run", "schema")
         return rep, rows
+
+
+def _await_exit(ep: ZmqEndpoint, timeout_s: float) -> None:
+    """Give a launched solver's process up to ``timeout_s`` seconds to finish exiting."""
+    if ep.process is not None:
+        try:
+            ep.process.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            pass
 
 
 def _process_state(pid: int) -> str:
@@ -271,17 +288,32 @@ def split_rows(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray] | None:
     return _history(rows) if rows else None
 
 
+#: the links of the direct data path between solver processes: shared memory and ipc on one host, TCP between hosts
+LINKS = ("shm", "ipc", "tcp")
+
+
+def shm_slot_values(fe: ZmqEndpoint, pd: ZmqEndpoint, fe_cfg: tuple, pd_cfg: tuple) -> int:
+    """Float64 values a shared-memory slot must hold: the larger frame of the two (layer values + history row)."""
+    fe_send, pd_send = pd_cfg[3], fe_cfg[3]  # each side's peer_shape is the other's send layer
+    return max(int(np.prod(fe_send)) + 4 + fe.info.n_probes, int(np.prod(pd_send)) + 4 + pd.info.n_probes)
+
+
 class ZmqDirectPath:
     """Two solver processes exchanging their layers directly; the manager sends ``run`` chunks."""
 
-    def __init__(self, fe: ZmqEndpoint, pd: ZmqEndpoint, local: bool, fe_cfg: tuple, pd_cfg: tuple, peer_timeout_s: float):
-        """``*_cfg`` = (send_layer, recv_layer, weights [n_recv, n_peer_send], peer_shape); PD binds, FE connects."""
+    def __init__(self, fe: ZmqEndpoint, pd: ZmqEndpoint, link: str, fe_cfg: tuple, pd_cfg: tuple, peer_timeout_s: float):
+        """``link``: 'shm' (both on this host, both offer ``peer-shm``), 'ipc' (both on this host) or 'tcp';
+        ``*_cfg`` = (send_layer, recv_layer, weights [n_recv, n_peer_send], peer_shape); PD binds, FE connects."""
+        if link not in LINKS:
+            raise ValueError(f"peer link {link!r} is not valid; valid: {', '.join(LINKS)}")
         self.fe, self.pd = fe, pd
-        endpoint, key = pd.peer_bind(local, fe.peer_public_key)
+        shm = shm_slot_values(fe, pd, fe_cfg, pd_cfg) if link == "shm" else None
+        endpoint, key = pd.peer_bind(link != "tcp", fe.peer_public_key if link == "tcp" else "", shm)
         fe.peer_connect(endpoint, key)
         fe.peer_setup(*fe_cfg, pd.info.n_probes, peer_timeout_s)
         pd.peer_setup(*pd_cfg, fe.info.n_probes, peer_timeout_s)
         self.endpoint = endpoint
+        self.link = link
         self.peer_timeout_s = peer_timeout_s
 
     def run(self, first: int, n: int, timeout_s: float) -> list[dict[str, np.ndarray]]:
@@ -307,9 +339,11 @@ class ZmqDirectPath:
                         rows[k] = ep.run_recv(1.0)[1]
                     except SolverFailure as err:
                         at = err.committed + 1 if err.committed is not None and err.committed >= 0 else first
-                        if err.code in ("peer_timeout", "peer_error"):  # the other solver went silent: blame it
+                        if err.code in ("peer_timeout", "peer_error", "peer_gone"):  # the other solver went silent or died: blame it
                             other = eps[1 - k]
-                            what = other.alive() or "stopped answering (hung?)"
+                            if err.code == "peer_gone":
+                                _await_exit(other, 1.0)  # its link closed as it died: let it finish exiting
+                            what = other.alive() or ("closed its end of the link" if err.code == "peer_gone" else "stopped answering (hung?)")
                             raise SolverFailure(other.name, f"{what}; its peer {ep.name!r} reports: {err.reason}", at, 1, "run",
                                                 "died" if other.alive() else "timeout") from err
                         raise err.at_step(at) from None

@@ -155,7 +155,7 @@ def _handshake(rep: Report, a: Client, st: dict) -> None:
         assert info.step_index == 0, f"the solver is at step {info.step_index}: give a fresh one"
         ins, outs = info.layer_names("input"), info.layer_names("output")
         assert ins and outs, f"a Schwarz solver needs input and output layers, it has {sorted(info.layers)}"
-        unknown = set(rv.capabilities) - {"advance-commit", "checkpoint", "state", "peer-explicit"}
+        unknown = set(rv.capabilities) - {"advance-commit", "checkpoint", "state", "peer-explicit", "peer-shm"}
         assert not unknown, f"unknown capabilities {unknown}"
         a.session, st["info"], st["caps"], st["in"], st["out"] = rv.session, info, set(rv.capabilities), ins, outs
         return f"{info.kind} {info.name!r}: {info.n_nodes} nodes, dim {info.dim}, layers {sorted(info.layers)}, capabilities {sorted(rv.capabilities)}"
@@ -406,6 +406,12 @@ def _optional(rep: Report, a: Client, st: dict, endpoint: str = "", ctx=None) ->
             _err(h, "schema")  # no address from the wire is ever bound
             h, _ = a.ask("peer_connect", endpoint="tcp://0.0.0.0:*", public_key="")
             _err(h, "schema")
+            if "peer-shm" in st["caps"]:  # no segment name from the wire is created or attached, nor a remote one made
+                h, _ = a.ask("peer_connect", endpoint="shm://pdfe-../../dev/x", public_key="")
+                _err(h, "schema")
+                h, _ = a.ask("peer_bind", local=False, peer_public_key="", shm_capacity=64)
+                _err(h, "schema")
+                return "also shm:// names and a non-local shared-memory bind"
             return ""
         rep.check("direct path refuses foreign addresses", peer_refusals)
         rep.check("direct path: run two steps with the kit as the peer", lambda: _direct_path(a, st, endpoint, ctx))

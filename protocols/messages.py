@@ -25,6 +25,8 @@ MAX_NAME = 256
 MAX_TEXT = 4096
 #: bound of ``peer_timeout_s`` (s): long enough for any step a solver takes, short enough to notice a dead peer
 PEER_TIMEOUT_MAX_S = 600.0
+#: largest slot of a shared-memory peer link (float64 values), whatever the solver's own bound
+SHM_CAPACITY_MAX = 1 << 22
 
 ArrayShapes = dict[str, list[int]]
 Name = str
@@ -157,6 +159,11 @@ class PeerBindRequest(SessionRequest):
     op: Literal["peer_bind"] = "peer_bind"
     local: bool = _f("the peer runs on this host: bind an ipc endpoint in the solver's private directory", default=False)
     peer_public_key: str = _f("the connecting peer's CURVE public key (its hello reply's peer_public_key); '' without CURVE", max_length=40)
+    shm_capacity: int | None = _f(
+        "capability peer-shm (with local): create a shared-memory link instead of a socket, whose slots hold this many "
+        "float64 values (the larger frame of the two sides without its step: layer values + 4 + probes); "
+        "at most limits.shm_capacity_max", default=None, ge=5, le=SHM_CAPACITY_MAX,
+    )
 
 
 class PeerConnectRequest(SessionRequest):
@@ -215,6 +222,7 @@ class Limits(_Msg):
 
     max_message_bytes: int = _f("largest message (all frames) the solver accepts", ge=1)
     peer_timeout_max_s: float = _f("bound of peer_timeout_s (s)", gt=0)
+    shm_capacity_max: int = _f("bound of peer_bind's shm_capacity (float64 values); 0 without capability peer-shm", default=0, ge=0)
 
 
 class HelloReply(Reply):
@@ -324,6 +332,7 @@ ERROR_CODES: dict[str, str] = {
     "non_finite": "an array or number that is NaN or infinite",
     "unsupported": "an optional capability the solver does not offer",
     "peer_timeout": "the peer sent nothing within peer_timeout_s (or took nothing)",
-    "peer_error": "the peer sent a frame that does not fit",
+    "peer_error": "the peer sent a frame that does not fit (also: a shared-memory segment that is not a pdfe link of this user)",
+    "peer_gone": "the peer's end of the shared-memory link closed: its process ended or it closed the link (also: no segment of that name)",
     "solver_error": "the solver's numerics failed (its own fault, logged with a traceback); the reply's step says where it stands",
 }

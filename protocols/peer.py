@@ -2,8 +2,9 @@
 layers with each other once per time step, without the manager in between.
 
 The per-step loop of one solver is written once, as the generator :func:`exchange_steps`; a
-driver feeds it the peer's values. A solver process drives it with a :class:`PeerLink` (one
-ZeroMQ PAIR frame each way per step, :mod:`pdfe.protocols.server`); the in-process coupling
+driver feeds it the peer's values. A solver process drives it with a link (one frame each way
+per step, :mod:`pdfe.protocols.server`): :class:`PeerLink` over a ZeroMQ PAIR socket, or
+:class:`~pdfe.protocols.shm_link.ShmPeerLink` through shared memory; the in-process coupling
 drives two of them in turn (:func:`run_pair`). Both therefore do bitwise the same arithmetic.
 """
 
@@ -24,7 +25,8 @@ Event = tuple[str, int, np.ndarray | None]
 
 
 class PeerFailure(RuntimeError):
-    """The peer sent nothing in time or sent a frame that does not fit; ``code`` says which."""
+    """The peer sent nothing in time (``peer_timeout``), sent a frame that does not fit
+    (``peer_error``) or is gone (``peer_gone``: its end of a shared-memory link closed)."""
 
     def __init__(self, code: str, message: str):
         super().__init__(message)
@@ -97,38 +99,55 @@ def run_pair(a: Generator[Event, np.ndarray | None, None], b: Generator[Event, n
             raise RuntimeError("direct data path deadlocked: both solvers wait for the other's values")
 
 
-class PeerLink:
-    """One solver's end of the direct data path over a ZeroMQ PAIR socket: one float64 frame each
-    way per step, ``[step, values..., row...]``: the layer's values for ``step`` and the sender's
-    history row of its last committed step (``[step, t, kinetic, strain, probes...]``), so each
-    solver holds the other's record up to the step before its last frame (nothing committed is
-    lost when one of them dies)."""
+class PeerLinkBase:
+    """One solver's end of the direct data path, whatever carries the frames.
 
-    def __init__(self, sock: zmq.Socket):
-        self.sock = sock
-        self.sock.setsockopt(zmq.LINGER, 0)
+    Each step one frame goes each way: float64 ``[step, values..., row...]``, the layer's values
+    for ``step`` (node-major ``[n, dim]`` flattened, m) and the sender's history row of its last
+    committed step (``[step, t, kinetic, strain, probes...]``), so each solver holds the other's
+    record up to the step before its last frame (nothing committed is lost when one of them dies).
+    This class does the framing, the checks of what arrives (length, step, finiteness), the
+    peer's rows and the drive loop; a transport moves the frames (:meth:`_send_frame`,
+    :meth:`_recv_frame`): :class:`PeerLink` (a ZeroMQ PAIR socket) or
+    :class:`~pdfe.protocols.shm_link.ShmPeerLink` (shared memory on one host). Failures raise
+    :class:`PeerFailure` with code ``peer_timeout``, ``peer_error`` or ``peer_gone``.
+    """
+
+    #: what carries the frames: "zmq" or "shm"
+    transport = ""
+
+    def __init__(self):
         self.timeout_s = 5.0
         self.shape_in: tuple[int, int] | None = None
         self.peer_probes = 0
         self._buf = np.empty(1)
         self._n_out = 0
+        self._n_frame_in = 0
         self.wait = 0.0  # seconds spent blocked in receive (exposed latency)
         self.peer_rows: list[np.ndarray] = []  # the peer's history rows, as received
 
     def configure(self, shape_out: tuple[int, int], shape_in: tuple[int, int], own_probes: int, peer_probes: int, timeout_s: float) -> None:
         """Frame sizes (own send layer, peer's send layer: [n_nodes, dim]; probe counts) and the wait bound (s)."""
+        n_out = int(shape_out[0]) * int(shape_out[1])
+        n_in = int(shape_in[0]) * int(shape_in[1])
+        self._check_sizes(1 + n_out + 4 + int(own_probes), 1 + n_in + 4 + int(peer_probes))
         self.set_timeout(timeout_s)
         self.shape_in = (int(shape_in[0]), int(shape_in[1]))
         self.peer_probes = int(peer_probes)
-        self._n_out = shape_out[0] * shape_out[1]
-        self._buf = np.empty(1 + self._n_out + 4 + own_probes)
+        self._n_out = n_out
+        self._buf = np.empty(1 + n_out + 4 + int(own_probes))
+        self._n_frame_in = 1 + n_in + 4 + self.peer_probes
+
+    def _check_sizes(self, frame_out: int, frame_in: int) -> None:
+        """Raise ValueError when frames of these lengths (float64 numbers) cannot travel; nothing changed yet."""
 
     def set_timeout(self, timeout_s: float) -> None:
         """Longest wait (s) for the peer to take or send a frame."""
         self.timeout_s = float(timeout_s)
-        ms = max(1, int(self.timeout_s * 1000))
-        self.sock.setsockopt(zmq.RCVTIMEO, ms)
-        self.sock.setsockopt(zmq.SNDTIMEO, ms)
+        self._apply_timeout()
+
+    def _apply_timeout(self) -> None:
+        """Give the transport ``self.timeout_s``."""
 
     @property
     def ready(self) -> bool:
@@ -136,37 +155,39 @@ class PeerLink:
         return self.shape_in is not None
 
     def send(self, step: int, values: np.ndarray, row: np.ndarray) -> None:
-        """Send this step's output-layer values and the last committed history row."""
+        """Send this step's output-layer values (m) and the last committed history row."""
         buf = self._buf
         buf[0] = step
         buf[1 : 1 + self._n_out] = np.asarray(values).reshape(-1)
         buf[1 + self._n_out :] = row
-        try:
-            self.sock.send(buf, copy=True)
-        except zmq.Again:
-            raise PeerFailure("peer_timeout", f"peer took no frame for {self.timeout_s:g} s at step {step}") from None
+        self._send_frame(buf, step)
 
     def recv(self, step: int) -> np.ndarray:
-        """The peer's output values for ``step``, ``[n_peer_out, dim]`` (checked before use); its row is kept."""
+        """The peer's output values (m) for ``step``, ``[n_peer_out, dim]`` (checked before use); its row is kept."""
         t0 = time.perf_counter()
         try:
-            msg = self.sock.recv(copy=True)
-        except zmq.Again:
-            raise PeerFailure("peer_timeout", f"peer sent nothing for {self.timeout_s:g} s at step {step}") from None
+            got = self._recv_frame(step)
         finally:
             self.wait += time.perf_counter() - t0
-        got = np.frombuffer(msg, dtype=F64)
         n_in = self.shape_in[0] * self.shape_in[1]
-        if got.size != n_in + 5 + self.peer_probes or got[0] != step or not np.all(np.isfinite(got)):
+        if got.size != self._n_frame_in or got[0] != step or not np.all(np.isfinite(got)):
             raise PeerFailure(
                 "peer_error",
                 f"peer frame for step {got[0] if got.size else '?'} with {got.size} numbers; expected step {step} "
-                f"with {n_in + 5 + self.peer_probes} finite numbers (step, {n_in} values, a history row of {4 + self.peer_probes})",
+                f"with {self._n_frame_in} finite numbers (step, {n_in} values, a history row of {4 + self.peer_probes})",
             )
         row = got[1 + n_in :]
         if not self.peer_rows or row[0] > self.peer_rows[-1][0]:
             self.peer_rows.append(row.copy())
         return got[1 : 1 + n_in].reshape(self.shape_in)
+
+    def _send_frame(self, frame: np.ndarray, step: int) -> None:
+        """Hand ``frame`` (float64 ``[step, values..., row...]``) to the peer; PeerFailure if it cannot."""
+        raise NotImplementedError
+
+    def _recv_frame(self, step: int) -> np.ndarray:
+        """The peer's next frame as float64 numbers (this side's own copy, any length); PeerFailure if none comes."""
+        raise NotImplementedError
 
     def peer_history(self, first_row: int) -> dict[str, np.ndarray]:
         """The peer's history rows from step ``first_row`` on, as ``probe_history`` gives them."""
@@ -174,7 +195,7 @@ class PeerLink:
         return {"step": rows[:, 0].astype(np.int64), "t": rows[:, 1], "probes": rows[:, 4:], "kinetic": rows[:, 2], "strain": rows[:, 3]}
 
     def drive(self, gen: Generator[Event, np.ndarray | None, None], last_row) -> None:
-        """Run one :func:`exchange_steps` loop against the peer at the other end of the socket;
+        """Run one :func:`exchange_steps` loop against the peer at the other end of the link;
         ``last_row()`` gives the solver's last committed history row for each frame."""
         event = next(gen)
         while True:
@@ -187,6 +208,38 @@ class PeerLink:
                     event = gen.send(self.recv(step))
             except StopIteration:
                 return
+
+    def close(self) -> None:
+        """Release the transport."""
+
+
+class PeerLink(PeerLinkBase):
+    """The direct data path over a ZeroMQ PAIR socket (ipc on one host, TCP with CURVE between hosts)."""
+
+    transport = "zmq"
+
+    def __init__(self, sock: zmq.Socket):
+        super().__init__()
+        self.sock = sock
+        self.sock.setsockopt(zmq.LINGER, 0)
+
+    def _apply_timeout(self) -> None:
+        ms = max(1, int(self.timeout_s * 1000))
+        self.sock.setsockopt(zmq.RCVTIMEO, ms)
+        self.sock.setsockopt(zmq.SNDTIMEO, ms)
+
+    def _send_frame(self, frame: np.ndarray, step: int) -> None:
+        try:
+            self.sock.send(frame, copy=True)
+        except zmq.Again:
+            raise PeerFailure("peer_timeout", f"peer took no frame for {self.timeout_s:g} s at step {step}") from None
+
+    def _recv_frame(self, step: int) -> np.ndarray:
+        try:
+            msg = self.sock.recv(copy=True)
+        except zmq.Again:
+            raise PeerFailure("peer_timeout", f"peer sent nothing for {self.timeout_s:g} s at step {step}") from None
+        return np.frombuffer(msg, dtype=F64)
 
     def close(self) -> None:
         self.sock.close(0)

@@ -39,7 +39,7 @@ from pdfe.protocols.lifecycle import (
     Solver,
     capabilities,
 )
-from pdfe.protocols.peer import PeerFailure, PeerLink, exchange_steps
+from pdfe.protocols.peer import PeerFailure, PeerLink, PeerLinkBase, exchange_steps
 from pdfe.protocols.security import (
     CONTROL_DOMAIN,
     PEER_DOMAIN,
@@ -117,6 +117,18 @@ def check_bind(bind: str, keys: ServerKeys | None, insecure: bool) -> str:
     raise SecurityError(f"--bind {bind!r}: give tcp://HOST:PORT (PORT may be *) or ipc:// (a path in a private directory is chosen)")
 
 
+def shm_capacity_max(info) -> int:
+    """Largest slot (float64 values) a peer_bind may ask for: a frame of the largest peer layer
+    peer_setup accepts (n_nodes + 65,536 nodes of dim components) and a history row of 4 + 1,024."""
+    return min(m.SHM_CAPACITY_MAX, (info.n_nodes + 65536) * info.dim + 4 + 1024)
+
+
+def _shm_available() -> bool:
+    from pdfe.protocols.shm_link import shm_available
+
+    return shm_available()
+
+
 def max_message_bytes(info) -> int:
     """Largest legitimate request for this solver (bytes): a state_set of every dof, or peer weights."""
     n_dofs = info.n_nodes * info.dim
@@ -140,7 +152,9 @@ class SolverServer:
         self.solver = solver
         self.info = solver.describe()
         self.caps = sorted({"advance-commit"} | (capabilities(solver) & {CAP_CHECKPOINT, CAP_STATE})
-                           | ({"peer-explicit"} if self.info.explicit_interface else set()))
+                           | ({"peer-explicit"} if self.info.explicit_interface else set())
+                           | ({"peer-shm"} if self.info.explicit_interface and _shm_available() else set()))
+        self.shm_capacity_max = shm_capacity_max(self.info) if "peer-shm" in self.caps else 0
         self.keys = keys
         self.allow_observers = allow_observers
         self.parent_pid = parent_pid
@@ -165,7 +179,7 @@ class SolverServer:
         self.endpoint = self.sock.getsockopt_string(zmq.LAST_ENDPOINT)
         self.session: Session | None = None
         self.observers: dict[str, Session] = {}
-        self.peer: PeerLink | None = None
+        self.peer: PeerLinkBase | None = None
         self._checkpoint_step: int | None = None
         self._stop = False
         self._budget = _LogBudget()
@@ -298,7 +312,8 @@ class SolverServer:
         hello = m.HelloReply(
             id=req.id, protocol_version=PROTOCOL_VERSION, session=sess.token, observer=sess.observer,
             info=info.model_dump(mode="json"), capabilities=self.caps,
-            limits=m.Limits(max_message_bytes=self.max_bytes, peer_timeout_max_s=m.PEER_TIMEOUT_MAX_S),
+            limits=m.Limits(max_message_bytes=self.max_bytes, peer_timeout_max_s=m.PEER_TIMEOUT_MAX_S,
+                            shm_capacity_max=self.shm_capacity_max),
             peer_public_key=self.peer_keys.public if self.peer_keys else "",
         )
         return encode(hello, {"x": info.x})
@@ -457,6 +472,8 @@ class SolverServer:
 
     def _op_peer_bind(self, req: m.PeerBindRequest, arrays, sess) -> list:
         self._need_explicit()
+        if req.shm_capacity is not None:
+            return self._peer_bind_shm(req)
         host = host_of(self.endpoint) or "127.0.0.1"
         curve = self.peer_keys is not None and not req.local and bool(req.peer_public_key)
         if not req.local and not curve and self.peer_keys is not None and not is_loopback(host):
@@ -477,9 +494,32 @@ class SolverServer:
         ep = sock.getsockopt_string(zmq.LAST_ENDPOINT)
         return encode(m.PeerBindReply(id=req.id, endpoint=ep, public_key=self.peer_keys.public if curve else ""))
 
+    def _need_shm(self, what: str) -> None:
+        if "peer-shm" not in self.caps:
+            raise _Fail("unsupported", f"{what}: this solver does not offer capability 'peer-shm' (needs Linux with a memory fence)")
+        if self.peer is not None:
+            raise _Fail("call_order", "the direct data path is already set up in this session")
+
+    def _peer_bind_shm(self, req: m.PeerBindRequest) -> list:
+        """Capability peer-shm: create this solver's own segment ``pdfe-<random hex>`` (nothing from the wire is created)."""
+        from pdfe.protocols.shm_link import ShmPeerLink, ShmUnavailable
+
+        self._need_shm("peer_bind with shm_capacity")
+        if not req.local:
+            raise _Fail("schema", "peer_bind with shm_capacity needs local = true: shared memory joins solvers on one host")
+        if req.shm_capacity > self.shm_capacity_max:
+            raise _Fail("schema", f"peer_bind shm_capacity {req.shm_capacity} exceeds limits.shm_capacity_max = {self.shm_capacity_max} float64 values")
+        try:
+            self.peer = ShmPeerLink.create(req.shm_capacity)
+        except (OSError, ShmUnavailable) as err:
+            raise _Fail("unsupported", f"peer_bind: no shared-memory link here: {err}") from None
+        return encode(m.PeerBindReply(id=req.id, endpoint=self.peer.endpoint, public_key=""))
+
     def _op_peer_connect(self, req: m.PeerConnectRequest, arrays, sess) -> list:
         self._need_explicit()
         ep = req.endpoint
+        if ep.startswith("shm://"):
+            return self._peer_connect_shm(req)
         tcp = _TCP.match(ep)
         if not (tcp and 1 <= int(tcp.group(2)) <= 65535) and not (_IPC.match(ep) and ".." not in ep):
             raise _Fail("schema", f"peer_connect endpoint {ep[:80]!r}: expected tcp://HOST:PORT or ipc:///ABSOLUTE/PATH from the peer's peer_bind")
@@ -494,6 +534,21 @@ class SolverServer:
             sock.close(0)
             raise _Fail("schema", f"peer_connect: {err}") from None
         self.peer = PeerLink(sock)
+        return encode(m.EmptyReply(id=req.id))
+
+    def _peer_connect_shm(self, req: m.PeerConnectRequest) -> list:
+        """Capability peer-shm: attach to the peer's segment ``shm://pdfe-<16 hex>`` (never created or unlinked here)."""
+        from pdfe.protocols.shm_link import ENDPOINT_RE, ShmPeerLink, ShmUnavailable
+
+        self._need_shm("peer_connect to shm://")
+        if ENDPOINT_RE.match(req.endpoint) is None:
+            raise _Fail("schema", f"peer_connect endpoint {req.endpoint[:80]!r}: a shared-memory endpoint is shm://pdfe-<16 hex digits> from the peer's peer_bind")
+        if req.public_key:
+            raise _Fail("schema", "peer_connect to shm:// takes no public_key (''): shared memory is not CURVE")
+        try:
+            self.peer = ShmPeerLink.attach(req.endpoint)
+        except ShmUnavailable as err:
+            raise _Fail("unsupported", f"peer_connect: {err}") from None
         return encode(m.EmptyReply(id=req.id))
 
     def _op_peer_setup(self, req: m.PeerSetupRequest, arrays, sess) -> list:
@@ -513,9 +568,14 @@ class SolverServer:
             raise _Fail("bad_shape", f"peer_setup takes one array 'weights' of shape [{n_in}, {n_peer}], got {({k: list(v.shape) for k, v in arrays.items()})}")
         if not np.all(np.isfinite(w)):
             raise _Fail("non_finite", "peer_setup weights must be finite")
+        try:
+            self.peer.configure((len(info.layers[req.send_layer].nodes), info.dim), (n_peer, info.dim), info.n_probes, req.peer_probes, req.peer_timeout_s)
+        except ValueError as err:
+            raise _Fail("bad_shape", f"peer_setup: {err}") from None
         self._peer_cfg = (req.send_layer, req.recv_layer, np.array(w))
         self._peer_timeout_s = req.peer_timeout_s
-        self.peer.configure((len(info.layers[req.send_layer].nodes), info.dim), (n_peer, info.dim), info.n_probes, req.peer_probes, req.peer_timeout_s)
+        if getattr(self.peer, "creator", False):  # the attacher has connected by now: unlink the segment's name early
+            self.peer.accept_peer(0.0)
         return encode(m.EmptyReply(id=req.id))
 
     def _op_run(self, req: m.RunRequest, arrays, sess) -> list:

@@ -90,6 +90,17 @@ def test_a_failing_frozen_or_hung_solver_is_named(tmp_path, faulty, action, mode
         assert w in msg, (w, msg)
 
 
+@pytest.mark.parametrize("link", ["shm", "ipc"])
+@pytest.mark.parametrize("who", ["fe", "pd"])
+def test_a_killed_solver_is_named_over_each_local_peer_link(tmp_path, faulty, link, who):
+    """Over shared memory the survivor learns of the death from its closed wake-up socket
+    (peer_gone), over ipc from its peer timeout; either way the dead solver is named."""
+    faulty(f"{who}:die@5000")
+    msg, m, _ = _failed_run(tmp_path, who, "die", 5000, peer_link=link)
+    assert m["peer_link"] == link and m["last_committed_step"] in (4999, 4998)
+    assert f"solver '{who}' at time step {m['last_committed_step'] + 1}, iteration 1 during 'run'" in msg and "killed by SIGKILL" in msg
+
+
 def test_resume_after_a_kill_equals_the_uninterrupted_run_bit_for_bit(tmp_path, faulty):
     case = load_case("free_vibration", CASE)
     faulty("pd:die@9000")

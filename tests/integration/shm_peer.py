@@ -1,0 +1,99 @@
+"""A peer process for tests/integration/test_shm_link.py (launched as a script: no fork inheritance).
+
+    python shm_peer.py ROLE ENDPOINT STEPS [key=value ...]
+
+ROLE 'attach': attach to ENDPOINT; ROLE 'create': create a link and print ``ENDPOINT shm://...``
+(ENDPOINT is then ignored). Each step s = 1..STEPS it sends ``values(seed_out, s, n_out)`` with
+the history row ``row(seed_out, s, probes)`` and checks that what arrives is bitwise
+``values(seed_in, s, n_in)`` and its row ``row(seed_in, s, probes)``.
+Options: n_out, n_in, probes, seed_out, seed_in, spin (s), fence, slice (s), timeout (s),
+then=exit|hold|wait (after the steps: exit, block on stdin, or wait for one more step),
+link=shm|zmq (zmq: a pdfe.protocols.peer.PeerLink PAIR connected to ENDPOINT),
+bad=nan|step (the first frame carries a NaN, or the step after the expected one).
+Lines printed: ``ENDPOINT e`` and ``TRACKER pid`` (creator), ``DONE steps lost_wakeups sleeps``,
+``RECEIVED <hex of every received value and row>`` (with print=1), ``ERROR code message``.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+
+from pdfe.protocols.peer import PeerFailure
+from pdfe.protocols.shm_link import ShmPeerLink
+
+
+def values(seed: int, step: int, n: int) -> np.ndarray:
+    """n finite float64 of arbitrary bit patterns (either sign, subnormals, -0.0, magnitudes below 2), ``[n, 1]``."""
+    bits = np.random.default_rng([seed, step]).integers(0, 2**64, size=n, dtype=np.uint64, endpoint=False)
+    bits &= ~np.uint64(0x4000_0000_0000_0000)  # exponent never all ones: finite, of any sign and magnitude
+    v = bits.view(np.float64).copy()
+    if n >= 2 and step % 7 == 0:
+        v[:2] = (-0.0, 5e-324)
+    return v.reshape(n, 1)
+
+
+def row(seed: int, step: int, probes: int) -> np.ndarray:
+    """A history row [step, t, kinetic, strain, probes...] of finite arbitrary values (row[0] = step - 1)."""
+    r = values(seed + 1000, step, 4 + probes).ravel()
+    r[0] = step - 1
+    return r
+
+
+def main() -> int:
+    role, endpoint, steps = sys.argv[1], sys.argv[2], int(sys.argv[3])
+    o = dict(a.split("=", 1) for a in sys.argv[4:])
+    n_out, n_in, probes = int(o.get("n_out", 8)), int(o.get("n_in", 8)), int(o.get("probes", 2))
+    seed_out, seed_in = int(o.get("seed_out", 2)), int(o.get("seed_in", 1))
+    kw = {"spin_max_s": float(o.get("spin", 50e-6)), "sleep_slice_s": float(o.get("slice", 0.1)), "fence": o.get("fence") or None}
+    timeout = float(o.get("timeout", 30))
+    if o.get("link", "shm") == "zmq":
+        import zmq
+
+        from pdfe.protocols.peer import PeerLink
+
+        sock = zmq.Context.instance().socket(zmq.PAIR)
+        sock.connect(endpoint)
+        link = PeerLink(sock)
+    elif role == "create":
+        link = ShmPeerLink.create(capacity=max(n_out, n_in) + 4 + probes, **kw)
+        print("ENDPOINT", link.endpoint, flush=True)
+        from multiprocessing import resource_tracker
+
+        print("TRACKER", getattr(resource_tracker._resource_tracker, "_pid", None) or -1, flush=True)
+    else:
+        link = ShmPeerLink.attach(endpoint, **kw)
+    link.configure((n_out, 1), (n_in, 1), probes, probes, timeout)
+    got = []
+    try:
+        for s in range(1, steps + 1):
+            v = values(seed_out, s, n_out)
+            if s == 1 and o.get("bad") == "nan":
+                v[0, 0] = np.nan
+            link.send(s + 1 if s == 1 and o.get("bad") == "step" else s, v, row(seed_out, s, probes))
+            arrived = link.recv(s)
+            if arrived.tobytes() != values(seed_in, s, n_in).tobytes() or link.peer_rows[-1].tobytes() != row(seed_in, s, probes).tobytes():
+                print("ERROR mismatch values or row differ at step", s, flush=True)
+                return 1
+            got.append(np.concatenate([arrived.ravel(), link.peer_rows[-1]]))
+        st = getattr(link, "stats", {})
+        print("DONE", steps, st.get("lost_wakeups", 0), st.get("sleeps", 0), flush=True)
+        if o.get("print"):
+            print("RECEIVED", np.concatenate(got).tobytes().hex(), flush=True)
+        then = o.get("then", "exit")
+        if then == "hold":
+            sys.stdin.readline()
+        elif then == "wait":
+            link.recv(steps + 1)
+            print("ERROR none: got a frame for a step never sent", flush=True)
+    except PeerFailure as err:
+        print("ERROR", err.code, err, flush=True)
+        return 2
+    finally:
+        link.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

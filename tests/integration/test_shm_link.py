@@ -1,0 +1,413 @@
+"""The shared-memory peer link (capability peer-shm) between real processes: bitwise frames, no lost
+wake-ups, failures named, nothing from the wire created or unlinked, coupled runs bitwise equal.
+
+Every test is driven by events (lines the peer process prints, a kill the test sends): no sleeps,
+no timed assertions. The only clocks are guards (a peer that never answers fails the test instead
+of hanging it) and the link's own timeout in the hung-peer test.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import queue
+import re
+import select
+import signal
+import socket
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import msgpack
+import numpy as np
+import pytest
+import zmq
+
+from pdfe.cases import case_to_toml, load_case
+from pdfe.coupling_manager.api import run
+from pdfe.protocols import messages as m
+from pdfe.protocols.peer import PeerFailure, PeerLink
+from pdfe.protocols.shm_link import ENDPOINT_RE, ShmPeerLink, make_fences, shm_available
+from pdfe.protocols.wire import decode_header, encode
+
+sys.path.insert(0, str(Path(__file__).parent))
+from shm_peer import row, values  # noqa: E402
+
+pytestmark = pytest.mark.skipif(not shm_available(), reason="the shared-memory link needs Linux with a memory fence")
+PEER = str(Path(__file__).parent / "shm_peer.py")
+PDFE = str(Path(sys.executable).parent / "pdfe")
+GUARD_S = 120.0  # a broken link fails the test after this instead of hanging it
+FENCES = ["membarrier"] + (["tso-lock"] if platform.machine().lower() in ("x86_64", "amd64") else [])
+PROBES = 2
+SHORT = ["time.t_end=3e-4", "time.snapshot_times=[3e-4]", "metrics.tip_windows=[]"]
+
+
+def _start(*args: str) -> subprocess.Popen:
+    p = subprocess.Popen([sys.executable, PEER, *args], stdout=subprocess.PIPE, stdin=subprocess.PIPE, text=True)
+    p.lines = queue.Queue()  # every line the peer prints, read by a thread (no select on a buffered pipe)
+    threading.Thread(target=lambda: [p.lines.put(x.strip()) for x in p.stdout], daemon=True).start()
+    return p
+
+
+def _expect(p: subprocess.Popen, word: str) -> list[str]:
+    try:
+        line = p.lines.get(timeout=GUARD_S)
+    except queue.Empty:
+        p.kill()
+        raise AssertionError("peer printed nothing") from None
+    assert line.startswith(word), f"peer said {line!r}, expected {word} ..."
+    return line.split()
+
+
+def _created(timeout_s: float = 30.0, **kw) -> ShmPeerLink:
+    link = ShmPeerLink.create(capacity=8 + 4 + PROBES, **kw)
+    link.configure((8, 1), (8, 1), PROBES, PROBES, timeout_s)
+    return link
+
+
+def _exchange(link, steps: int, first: int = 1) -> list[np.ndarray]:
+    """This side of the peer script's exchange: send values(1, s), check arrivals are values(2, s) with their rows."""
+    out = []
+    for s in range(first, first + steps):
+        link.send(s, values(1, s, 8), row(1, s, PROBES))
+        got = link.recv(s)
+        assert got.tobytes() == values(2, s, 8).tobytes(), f"values differ at step {s}"
+        assert link.peer_rows[-1].tobytes() == row(2, s, PROBES).tobytes(), f"row differs at step {s}"
+        out.append(np.concatenate([got.ravel(), link.peer_rows[-1]]))
+    return out
+
+
+def _segments() -> set[str]:
+    return {n for n in os.listdir("/dev/shm") if n.startswith("pdfe-")}
+
+
+@pytest.mark.parametrize("fence", FENCES)
+def test_frames_arrive_bitwise_with_their_rows(fence):
+    link = _created(fence=fence)
+    assert ENDPOINT_RE.match(link.endpoint)
+    p = _start("attach", link.endpoint, "3000", f"fence={fence}", f"probes={PROBES}")
+    try:
+        _exchange(link, 3000)
+        assert _expect(p, "DONE")[1] == "3000"
+        h = link.peer_history(100)
+        assert h["step"][0] == 100 and h["step"][-1] == 2999 and h["probes"].shape == (2900, PROBES)
+    finally:
+        link.close()
+        p.wait(GUARD_S)
+    assert p.returncode == 0
+
+
+def test_same_frames_as_the_zeromq_pair_path(tmp_path):
+    """The same exchange over ShmPeerLink and over PeerLink (PAIR, ipc): bitwise the same on both sides."""
+    steps = 500
+    link = _created()
+    p = _start("attach", link.endpoint, str(steps), "print=1")
+    try:
+        shm_here = _exchange(link, steps)
+        _expect(p, "DONE")
+        shm_there = _expect(p, "RECEIVED")[1]
+    finally:
+        link.close()
+        p.wait(GUARD_S)
+    sock = zmq.Context.instance().socket(zmq.PAIR)
+    sock.bind(f"ipc://{tmp_path}/peer.ipc")
+    z = PeerLink(sock)
+    z.configure((8, 1), (8, 1), PROBES, PROBES, GUARD_S)
+    p = _start("connect", f"ipc://{tmp_path}/peer.ipc", str(steps), "print=1", "link=zmq")
+    try:
+        zmq_here = _exchange(z, steps)
+        _expect(p, "DONE")
+        zmq_there = _expect(p, "RECEIVED")[1]
+    finally:
+        z.close()
+        p.wait(GUARD_S)
+    assert np.concatenate(shm_here).tobytes() == np.concatenate(zmq_here).tobytes()
+    assert shm_there == zmq_there
+
+
+@pytest.mark.parametrize("fence", FENCES)
+@pytest.mark.parametrize("spin", [0.0, 2e-6])
+def test_no_lost_wakeup_under_stress(fence, spin):
+    """Every wait takes the sleep path (spin 0) or races it (2 us spins): all 10,000 exchanges
+    complete and no blocking wait ever ends by its 60 s slice with the frame already there."""
+    steps = 10000
+    link = _created(fence=fence, spin_max_s=spin, sleep_slice_s=60.0)
+    p = _start("attach", link.endpoint, str(steps), f"fence={fence}", f"spin={spin}", "slice=60")
+    try:
+        _exchange(link, steps)
+        done = _expect(p, "DONE")
+    finally:
+        link.close()
+        p.wait(GUARD_S)
+    assert link.stats["lost_wakeups"] == 0 and done[2] == "0"
+    assert link.stats["sleeps"] > 0 and int(done[3]) > 0  # the blocking path was exercised
+
+
+def test_killed_peer_is_reported_at_once_naming_the_step():
+    link = _created()  # peer timeout 30 s: the error below comes from the closed socket, not a timeout
+    p = _start("attach", link.endpoint, "50", "then=hold")
+    try:
+        _exchange(link, 50)
+        _expect(p, "DONE")
+        p.kill()
+        p.wait(GUARD_S)
+        link.send(51, values(1, 51, 8), row(1, 51, PROBES))
+        with pytest.raises(PeerFailure) as err:
+            link.recv(51)
+        assert err.value.code == "peer_gone" and "step 51" in str(err.value) and "is gone" in str(err.value)
+    finally:
+        link.close()
+
+
+def test_killed_creator_is_reported_to_the_waiting_attacher():
+    c = _start("create", "-", "20", "then=hold", "seed_out=1", "seed_in=2")
+    a = None
+    try:
+        endpoint = _expect(c, "ENDPOINT")[1]
+        _expect(c, "TRACKER")
+        a = _start("attach", endpoint, "20", "then=wait")
+        _expect(c, "DONE")
+        _expect(a, "DONE")
+        c.kill()
+        words = _expect(a, "ERROR")
+        assert words[1] == "peer_gone" and "step 21" in " ".join(words)
+        assert endpoint[len("shm://"):] not in _segments()
+    finally:
+        for p in (c, a):
+            if p is not None:
+                p.kill()
+                p.wait(GUARD_S)
+
+
+@pytest.mark.skipif(not hasattr(os, "pidfd_open"), reason="needs pidfd_open")
+def test_creator_killed_before_anyone_attached_leaves_no_segment():
+    """The creator's resource tracker (it outlives the creator) unlinks the segment when the creator dies."""
+    c = _start("create", "-", "1")
+    try:
+        name = _expect(c, "ENDPOINT")[1][len("shm://"):]
+        tracker = int(_expect(c, "TRACKER")[1])
+        assert tracker > 0 and name in _segments()
+        fd = os.pidfd_open(tracker)  # readable once the tracker has exited
+        c.kill()
+        assert select.select([fd], [], [], GUARD_S)[0], "the resource tracker did not exit"
+        os.close(fd)
+        assert name not in _segments()
+    finally:
+        c.kill()
+        c.wait(GUARD_S)
+
+
+def test_clean_close_is_reported_as_such():
+    link = _created()
+    p = _start("attach", link.endpoint, "10", "then=exit")
+    try:
+        _exchange(link, 10)
+        _expect(p, "DONE")
+        p.wait(GUARD_S)
+        with pytest.raises(PeerFailure) as err:
+            link.recv(11)
+        assert err.value.code == "peer_gone" and "closed the link after its step 10" in str(err.value)
+    finally:
+        link.close()
+
+
+def test_hung_peer_times_out_naming_the_step():
+    link = _created()  # a long timeout while the peer starts, attaches and exchanges
+    p = _start("attach", link.endpoint, "5", "then=hold")
+    try:
+        _exchange(link, 5)
+        _expect(p, "DONE")
+        link.set_timeout(0.3)  # then a short one: the peer is stopped, only the timeout can end the wait
+        os.kill(p.pid, signal.SIGSTOP)
+        with pytest.raises(PeerFailure) as err:
+            link.recv(6)
+        assert err.value.code == "peer_timeout" and "step 6" in str(err.value)
+    finally:
+        p.kill()
+        os.kill(p.pid, signal.SIGCONT) if p.poll() is None else None
+        p.wait(GUARD_S)
+        link.close()
+
+
+@pytest.mark.parametrize("bad,words", [("n_out=5", "with 12 numbers; expected step 1 with 15"),
+                                       ("bad=nan", "expected step 1 with 15 finite numbers"),
+                                       ("bad=step", "frame for step 2.0 with 15 numbers; expected step 1")])
+def test_bad_frames_are_refused_naming_the_step(bad, words):
+    link = ShmPeerLink.create(capacity=12 + PROBES)
+    link.configure((8, 1), (8, 1), PROBES, PROBES, 30.0)
+    p = _start("attach", link.endpoint, "3", bad, "then=exit")
+    try:
+        link.send(1, values(1, 1, 8), row(1, 1, PROBES))
+        with pytest.raises(PeerFailure) as err:
+            link.recv(1)
+        assert err.value.code == "peer_error" and words in str(err.value), str(err.value)
+    finally:
+        link.close()
+        p.kill()
+        p.wait(GUARD_S)
+
+
+def test_frames_larger_than_the_slots_are_refused_before_anything_changes():
+    link = ShmPeerLink.create(capacity=8)
+    try:
+        with pytest.raises(ValueError, match="do not fit the link's slots of 8 values"):
+            link.configure((8, 1), (2, 1), 0, 0, 1.0)
+        assert not link.ready
+    finally:
+        link.close()
+
+
+def test_segment_names_are_removed():
+    link = _created()
+    name = link.name
+    assert name in _segments() and oct(os.stat(f"/dev/shm/{name}").st_mode & 0o777) == "0o600"
+    p = _start("attach", link.endpoint, "2", "then=hold")
+    try:
+        _exchange(link, 2)
+        _expect(p, "DONE")
+        assert name not in _segments()  # unlinked once attached, both still mapped
+    finally:
+        p.kill()
+        p.wait(GUARD_S)
+        link.close()
+    never = ShmPeerLink.create(capacity=8)
+    assert never.name in _segments()
+    never.close()
+    assert never.name not in _segments()
+    with pytest.raises(PeerFailure) as err:
+        ShmPeerLink.attach(never.endpoint)
+    assert err.value.code == "peer_gone"
+
+
+def test_foreign_or_odd_segments_and_endpoints_are_refused_and_left_alone(tmp_path):
+    for bad in ("shm://pdfe-../../etc/passwd", "shm:///dev/shm/x", "shm://pdfe-0123456789ABCDEF", "shm://pdfe-0123", "pdfe-0123456789abcdef"):
+        with pytest.raises(ValueError, match="expected shm://pdfe-<16 hex digits>"):
+            ShmPeerLink.attach(bad)
+    name = "pdfe-" + os.urandom(8).hex()
+    path = Path("/dev/shm") / name
+    try:
+        path.write_bytes(b"NOTALINK" * 512)  # not a link (and mode 0644)
+        with pytest.raises(PeerFailure) as err:
+            ShmPeerLink.attach("shm://" + name)
+        assert err.value.code == "peer_error"
+        path.chmod(0o600)
+        with pytest.raises(PeerFailure) as err:
+            ShmPeerLink.attach("shm://" + name)
+        assert err.value.code == "peer_error" and "not a pdfe link" in str(err.value)
+        assert path.read_bytes() == b"NOTALINK" * 512  # untouched
+        path.unlink()
+        target = tmp_path / "precious"
+        target.write_text("keep me")
+        path.symlink_to(target)
+        with pytest.raises(PeerFailure) as err:
+            ShmPeerLink.attach("shm://" + name)
+        assert err.value.code == "peer_error" and target.read_text() == "keep me"
+    finally:
+        path.unlink(missing_ok=True)
+
+
+def test_the_wake_up_socket_accepts_only_the_attacher_the_segment_names():
+    link = _created()
+    stranger = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    try:
+        stranger.connect("\0" + link.name)  # this process is not the attacher the header names
+        assert not link.accept_peer(0.0)
+        stranger.settimeout(GUARD_S)
+        assert stranger.recv(1) == b""  # refused: closed at once
+        assert link.name in _segments()  # still waiting for its peer
+    finally:
+        stranger.close()
+        link.close()
+
+
+def test_fences_exist_here():
+    for backend in FENCES:
+        name, rel, acq, full = make_fences(backend)
+        rel(), acq(), full()
+        assert name == backend
+
+
+# -- the capability over the protocol ----------------------------------------------------------
+def _serve(tmp_path, kind: str = "pd") -> tuple[subprocess.Popen, str]:
+    path = tmp_path / f"{kind}-case.toml"
+    path.write_text(case_to_toml(load_case("free_vibration", SHORT)))
+    p = subprocess.Popen([PDFE, "serve", kind, "--case", str(path)], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    line = p.stdout.readline().strip()
+    assert line.startswith("PDFE-SERVING "), line
+    return p, line.split(" ", 1)[1]
+
+
+def _ask(sock, frames):
+    sock.send_multipart(frames)
+    assert sock.poll(int(GUARD_S * 1000)), "no reply"
+    return decode_header(sock.recv_multipart())[0]
+
+
+def test_peer_shm_is_offered_and_its_requests_are_validated_before_anything_is_made(tmp_path):
+    p, ep = _serve(tmp_path)
+    s = zmq.Context.instance().socket(zmq.DEALER)
+    s.setsockopt(zmq.LINGER, 0)
+    s.connect(ep)
+    before = _segments()
+    decoy = Path("/dev/shm") / ("pdfe-" + os.urandom(8).hex())
+    try:
+        h = _ask(s, encode(m.HelloRequest(id=1, protocol_version=2, client="test")))
+        tok, cap_max = h["session"], h["limits"]["shm_capacity_max"]
+        assert "peer-shm" in h["capabilities"] and cap_max > 5
+        bind = {"op": "peer_bind", "session": tok, "peer_public_key": ""}
+        for req_id, extra in ((2, {"local": False, "shm_capacity": 64}), (3, {"local": True, "shm_capacity": cap_max + 1}),
+                              (4, {"local": True, "shm_capacity": 4}), (5, {"local": True, "shm_capacity": 1 << 40}),
+                              (6, {"local": True, "shm_capacity": "64"})):
+            h = _ask(s, [msgpack.packb({**bind, "id": req_id, **extra})])
+            assert h["ok"] is False and h["code"] == "schema" and h["id"] == req_id, h
+        assert _segments() == before  # nothing made by a refused request
+        decoy.write_bytes(b"\0" * 4096)
+        decoy.chmod(0o600)
+        conn = {"op": "peer_connect", "session": tok, "public_key": ""}
+        for req_id, endpoint, code in ((7, "shm://pdfe-../x", "schema"), (8, "shm://" + decoy.name + "0", "schema"),
+                                       (9, "shm://pdfe-0123456789abcdef", "peer_gone"), (10, "shm://" + decoy.name, "peer_error")):
+            h = _ask(s, [msgpack.packb({**conn, "id": req_id, "endpoint": endpoint})])
+            assert h["ok"] is False and h["code"] == code and h["id"] == req_id, (endpoint, h)
+        h = _ask(s, [msgpack.packb({**conn, "id": 11, "endpoint": "shm://" + decoy.name, "public_key": "x" * 40})])
+        assert h["code"] == "schema"
+        assert decoy.read_bytes() == b"\0" * 4096  # attached to nothing, unlinked nothing
+        h = _ask(s, encode(m.PeerBindRequest(id=12, session=tok, local=True, peer_public_key="", shm_capacity=64)))
+        assert h["ok"] and ENDPOINT_RE.match(h["endpoint"]) and h["public_key"] == "", h
+        made = ENDPOINT_RE.match(h["endpoint"]).group(1)
+        assert _segments() == before | {made, decoy.name}
+        h = _ask(s, encode(m.PeerBindRequest(id=13, session=tok, local=True, peer_public_key="", shm_capacity=64)))
+        assert h["code"] == "call_order"
+    finally:
+        s.close(0)
+        p.terminate()
+        p.wait(GUARD_S)
+        decoy.unlink(missing_ok=True)
+    assert _segments() == before  # the solver removed its own segment on the way out
+
+
+def test_coupled_run_over_shared_memory_equals_ipc_tcp_and_in_process_bit_for_bit():
+    case = load_case("free_vibration", ["time.t_end=1.5e-3", "time.snapshot_times=[7.5e-4, 1.5e-3]", "metrics.tip_windows=[]"])
+    before = _segments()
+    r = {link: run(case, "schwarz", peer_link=link) for link in ("auto", "ipc", "tcp")}
+    r["in"] = run(case, "schwarz", transport="inproc")
+    assert [r[k].metrics["peer_link"] for k in ("auto", "ipc", "tcp", "in")] == ["shm", "ipc", "tcp", "inproc"]
+    for key in ("tip_u", "snap_fe", "snap_pd", "energy", "energy_kinetic", "energy_strain"):
+        assert r["auto"][key].tobytes() == r["in"][key].tobytes() == r["ipc"][key].tobytes() == r["tcp"][key].tobytes(), key
+    assert _segments() == before
+
+
+def test_a_forced_link_that_cannot_be_had_is_refused_before_anything_runs(tmp_path):
+    from pdfe.coupling_manager.schwarz import CouplingError
+
+    case = load_case("free_vibration", SHORT)
+    p, ep = _serve(tmp_path, "pd")  # started by hand: not launched by this run, so not known to share the host
+    try:
+        with pytest.raises(CouplingError, match=re.escape("peer_link 'shm' needs both solvers launched on this host")):
+            run(case, "schwarz", pd=ep, peer_link="shm")
+    finally:
+        p.terminate()
+        p.wait(GUARD_S)
+    with pytest.raises(ValueError, match="peer_link 'udp' is not valid"):
+        run(case, "schwarz", peer_link="udp")
