@@ -11,6 +11,10 @@ Free-dof displacements at n+1 depend only on the state at n, so output layers ma
 nodes do not depend on this step's input data (``explicit_interface = True``). The step is
 also offered in three phases (capability ``split-step``) so that the direct data path can
 overlap the exchange of interface data with the bulk of the force computation.
+
+The numpy code below is the reference; :mod:`.kernels` offers the same step as compiled calls
+(numba, optional), bitwise equal, which a solver takes up as its policy says (``PDFE_KERNELS``:
+``auto``, ``numba`` or ``numpy``; :attr:`CentralDifferenceSolver.kernel` says which runs).
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from pdfe.protocols.lifecycle import CallOrderError, SplitStep
+from pdfe.solvers import kernels
 from pdfe.solvers.lumped import LumpedLinearSolver, matvec_add
 from pdfe.solvers.dt_cache import critical_time_step_cached
 from pdfe.solvers.stability import check_time_step
@@ -44,26 +49,61 @@ class CentralDifferenceSolver(LumpedLinearSolver, SplitStep):
                 kb.sort_indices()
                 self._k_b_rows[ln] = kb
         self._phase = 0
+        self._kernel: kernels.CompiledKernel | None = None  # None: the numpy step
+        policy = kernels.policy()
+        self._kernel_pending = policy == "auto"  # taken up at a step boundary once loaded (in the background)
+        if policy == "numba":
+            k = kernels.kernels()
+            if k is None:
+                raise RuntimeError("PDFE_KERNELS=numba, but the compiled kernels cannot be loaded (is numba installed?)")
+            self._kernel = kernels.CompiledKernel.attach(self, k)
+
+    @property
+    def kernel(self) -> str:
+        """'numba' while the compiled step runs, 'numpy' otherwise."""
+        return "numpy" if self._kernel is None else "numba"
+
+    def _poll_kernel(self) -> None:
+        """Policy 'auto', at a step boundary: take up the compiled kernels once they are loaded."""
+        k = kernels.ready()
+        if k is not None:
+            self._kernel = kernels.CompiledKernel.attach(self, k)
+            self._kernel_pending = False
+        elif kernels.failed():
+            self._kernel_pending = False
+        else:
+            kernels.load_in_background()
 
     def _critical_dt(self) -> float:
         """2 / omega_max (s) of the free dofs, from the disk cache of :mod:`.dt_cache` when it holds it."""
         return critical_time_step_cached(self.mass, self.stiffness, self.free)
 
     def step(self) -> None:
+        if self._kernel is None or self._kernel_pending:
+            self.predict()
+            self.interior()
+            self.correct()
+            return
         self.predict()
-        self.interior()
-        self.correct()
+        self._kernel.interior_inputs()  # K_A u, inputs, K_B u_in in one call
+        self._phase = 2
+        self._correct_rest()
 
     #   predict()  -> output layers hold their t_{n+1} values (explicit: free dofs)
     #   interior() -> K_A u_{n+1}, independent of this step's input data
     #   correct()  -> input data applied, K_B u_in added, a_{n+1} and v_{n+1}
     def predict(self) -> None:
         """Trial displacements at t_{n+1} of all non-input dofs (m) from the committed state."""
+        if self._kernel_pending:
+            self._poll_kernel()
         c, tr, dt = self._c, self._tr, self.dt
-        np.multiply(c.a, 0.5 * dt, out=tr.v)
-        tr.v += c.v
-        np.multiply(tr.v, dt, out=tr.u)
-        tr.u += c.u
+        if self._kernel is not None:
+            self._kernel.predict()
+        else:
+            np.multiply(c.a, 0.5 * dt, out=tr.v)
+            tr.v += c.v
+            np.multiply(tr.v, dt, out=tr.u)
+            tr.u += c.u
         if self.drive is not None:
             self._drive_value(self.t + dt)
             tr.u[self._drive_idx] = self._presc_vals[: self._in_off]
@@ -71,7 +111,10 @@ class CentralDifferenceSolver(LumpedLinearSolver, SplitStep):
 
     def interior(self) -> None:
         """Bulk of the internal force, K_A u_{n+1} (N); call after :meth:`predict`."""
-        self._interior_force(self._tr.u)
+        if self._kernel is not None:
+            self._kernel.interior()
+        else:
+            self._interior_force(self._tr.u)
         self._phase = 2
 
     def correct(self) -> None:
@@ -79,6 +122,10 @@ class CentralDifferenceSolver(LumpedLinearSolver, SplitStep):
         c, tr, dt = self._c, self._tr, self.dt
         if self._phase != 2:
             raise CallOrderError(f"{self.name}: correct() needs predict() and interior() first")
+        if self._kernel is not None:
+            self._kernel.inputs()
+            self._correct_rest()
+            return
         if self._in_idx.size:
             tr.u[self._in_idx] = self._presc_vals[self._in_off :]
         self._accel(tr, interior_done=True)
@@ -89,6 +136,17 @@ class CentralDifferenceSolver(LumpedLinearSolver, SplitStep):
             tr.v[p] = (tr.u[p] - c.u[p]) / dt
             if self.drive is not None:
                 tr.v[self._drive_idx] = self.drive.du(self.t + dt)
+        self._phase = 0
+        self._trial = True
+
+    def _correct_rest(self) -> None:
+        """Compiled path of :meth:`correct` once the input data is in f: the strain energy (J, numpy's
+        dot), a_{n+1}, v_{n+1}, prescribed and driven velocities (m/s)."""
+        tr = self._tr
+        tr.strain = 0.5 * float(np.dot(tr.u, self._f))  # BLAS, as the numpy step: bitwise its energy
+        self._kernel.finish()
+        if self.drive is not None:
+            tr.v[self._drive_idx] = self.drive.du(self.t + self.dt)
         self._phase = 0
         self._trial = True
 

@@ -85,7 +85,7 @@ def test_a_solver_process_imports_neither_the_eigen_solvers_on_a_cache_hit_nor_n
 
 
 def test_plain_imports_of_the_solvers_never_import_numba():
-    code = ("import sys, pdfe.solvers.central_difference, pdfe.solvers.factory, pdfe.solvers.lumped; "
+    code = ("import sys, pdfe.solvers.central_difference, pdfe.solvers.kernels, pdfe.solvers.factory, pdfe.solvers.lumped; "
             "print('numba' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     assert out == "False"
