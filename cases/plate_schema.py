@@ -90,8 +90,16 @@ class PlateCoupling(_Strict):
 
 
 class PlateSchwarz(_Strict):
-    """Schwarz coupling of the plate: Dirichlet bands along x = x_I (thickness rules as the bar's)."""
+    """Partitioned coupling of the plate by two solver processes.
 
+    ``junction = "graded"`` (the default): the graded zone of method ``zone`` split between the
+    two solvers, which exchange their partial internal forces on the shared column once per step
+    (stable, conserves the discrete energy; docs/plate.md). ``"dirichlet"``: the paper's
+    Schwarz alternating method with Dirichlet bands along x = x_I (gamma1, gamma2 as for the bar);
+    in 2D its converged operator has complex eigenvalue pairs (a slow growth, SPEC "2D").
+    """
+
+    junction: Literal["graded", "dirichlet"] = Field("graded", description="'graded': force exchange across the graded zone; 'dirichlet': Schwarz Dirichlet bands")
     config_case: int = Field(5, ge=0, le=5, description="the paper's configuration 1-5 sets gamma1/gamma2; 0: use them as given")
     gamma1: GammaSpec = Field("2delta", description="PD Dirichlet band thickness: 'dx', 'delta', '2delta' or metres")
     gamma2: GammaSpec = Field("2delta", description="FE Dirichlet band thickness: 'dx', 'delta', '2delta' or metres")

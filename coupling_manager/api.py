@@ -17,6 +17,7 @@ from pathlib import Path
 
 from pdfe.cases.loader import case_to_toml, load_case
 from pdfe.cases.schema import Case
+from pdfe.cases.plate_schema import PlateCase
 from pdfe.coupling_manager.endpoints import Endpoint, InprocEndpoint
 from pdfe.coupling_manager.launch import Launched, start_solver, wait_ready
 from pdfe.coupling_manager.metrics import result_from
@@ -122,7 +123,7 @@ def run(
     Input errors raise ValueError before anything runs; a failure or an interruption raises
     :class:`RunFailed` carrying the partial result (written to ``out`` too).
     """
-    case = case if isinstance(case, Case) else load_case(case)
+    case = case if isinstance(case, (Case, PlateCase)) else load_case(case)
     method = check_method(method or DEFAULT_METHOD)
     if transport not in ("zmq", "inproc"):
         raise ValueError(f"transport {transport!r} is not valid; valid: 'zmq', 'inproc'")
@@ -203,7 +204,12 @@ def _log_case(case: Case, method: str) -> None:
 def _run_schwarz(case: Case, fe, pd, transport: str, mode: str, keys, quiet: bool, peer_timeout_s: float, pin,
                  control: RunControl, output: _Output, cp: ckpt.Checkpoint | None, kinds: dict[str, str] | None,
                  peer_link: str = "auto") -> RunOutcome:
-    schwarz_layout(case)  # a bad layout is an input error: say so here, not from a child process
+    if getattr(case, "dim", 1) == 2:  # a bad layout is an input error: say so here, not from a child process
+        from pdfe.solvers.plate_partition import plate_layout
+
+        plate_layout(case)
+    else:
+        schwarz_layout(case)
     kinds = {"fe": "fe", "pd": "pd", **(kinds or {})}
     for role in kinds:
         if role not in ("fe", "pd"):

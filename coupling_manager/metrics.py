@@ -10,6 +10,7 @@ import math
 import numpy as np
 
 from pdfe.cases.schema import Case
+from pdfe.coupling_manager.recording import snapshot_at
 from pdfe.coupling_manager.references import reference_result, travelling_wave, triangle_wave_tip
 
 
@@ -23,12 +24,6 @@ def tip_error(case: Case, t: np.ndarray, tip: np.ndarray, tip_ref: np.ndarray) -
         sel = np.abs(t - tc) <= hw
         out[f"tip_error_{tc * 1e3:g}ms"] = float(err[sel].max()) if sel.any() else math.nan
     return out
-
-
-def snapshot_at(result: dict, model: str, time: float) -> tuple[np.ndarray, np.ndarray]:
-    """Coordinates (m) and displacement (m) of subdomain ``model`` in the snapshot nearest ``time``."""
-    k = int(np.argmin(np.abs(np.asarray(result["snapshot_t"]) - time)))
-    return np.asarray(result[f"x_{model}"]), np.asarray(result[f"snap_{model}"])[k]
 
 
 def max_difference_on(

@@ -60,10 +60,24 @@ def check_plate_solver(case, who: str, info: SolverInfo, dt: float, refuse_cls) 
         refuse("step_index", info.step_index, "0: it has run before; start a fresh solver")
 
 
+def graded_layers(case) -> np.ndarray:
+    """The graded junction's shared column x_a (both solvers' force layers): coordinates [n, 2] (m)."""
+    from pdfe.solvers.plate_junction import zone_start
+
+    g = case.geometry
+    x_a = zone_start(case.coupling.x_interface, case.coupling.zone_length, case.pd.dx, case.fe.dx, case.pd.horizon_factor)
+    return _columns(x_a, x_a, case.fe.dx, g.Ly, g.periodic_y)
+
+
 def check_plate_layer(case, who: str, info: SolverInfo, layer: str, refuse_cls) -> None:
-    """The layer's coordinates must be the set the case's layout implies (any order)."""
+    """The layer's coordinates must be the set the case's layout implies (any order), its quantity the junction's."""
     role = info.layers[layer].role
-    want = expected_layers(case)[(who, role)]
+    graded = case.schwarz.junction == "graded"
+    quantity = getattr(info.layers[layer], "quantity", "displacement")
+    if quantity != ("force" if graded else "displacement"):
+        raise refuse_cls(f"{who} solver {info.name!r}: {role} layer {layer!r} exchanges {quantity}, but schwarz.junction = "
+                         f"{case.schwarz.junction!r} exchanges {'forces' if graded else 'displacements'} (docs/plate.md)")
+    want = graded_layers(case) if graded else expected_layers(case)[(who, role)]
     got = info.layer_x(layer)
     tol = 1e-9 * case.geometry.Lx
     ok = got.shape == want.shape and np.max(np.abs(_sorted(got, tol) - _sorted(want, tol)), initial=0.0) <= 1e3 * tol

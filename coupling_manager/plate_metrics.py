@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 
-from pdfe.coupling_manager.metrics import snapshot_at
+from pdfe.coupling_manager.recording import snapshot_at
 
 
 def match_nodes(x_a: np.ndarray, x_b: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:

@@ -32,6 +32,13 @@ def snapshot_steps(case: Case) -> list[int]:
     return [int(round(ts / case.time.dt)) for ts in case.time.snapshot_times]
 
 
+def snapshot_at(result: dict, model: str, time: float) -> tuple[np.ndarray, np.ndarray]:
+    """Coordinates (m) and displacement (m) of subdomain ``model`` in the snapshot of a result's
+    arrays nearest ``time`` (s)."""
+    k = int(np.argmin(np.abs(np.asarray(result["snapshot_t"]) - time)))
+    return np.asarray(result[f"x_{model}"]), np.asarray(result[f"snap_{model}"])[k]
+
+
 def empty_history(n_probes: int = 0) -> dict[str, np.ndarray]:
     """A history with no rows (the shape of ``probe_history``)."""
     return {"step": np.zeros(0, dtype=np.int64), "t": np.zeros(0), "probes": np.zeros((0, n_probes)), "kinetic": np.zeros(0), "strain": np.zeros(0)}

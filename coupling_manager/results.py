@@ -79,8 +79,9 @@ class Result:
 
     def snapshot(self, model: str, time: float) -> tuple[np.ndarray, np.ndarray]:
         """Coordinates (m) and displacement (m) of subdomain ``model`` in the snapshot nearest ``time`` (s)."""
-        k = int(np.argmin(np.abs(np.asarray(self.arrays["snapshot_t"]) - time)))
-        return np.asarray(self.arrays[f"x_{model}"]), np.asarray(self.arrays[f"snap_{model}"])[k]
+        from pdfe.coupling_manager.recording import snapshot_at
+
+        return snapshot_at(self.arrays, model, time)
 
     def save(self, out: Path | str, overwrite: bool = False) -> Path:
         """Write the result directory ``out`` (see the module docstring) and return its path.

@@ -157,7 +157,14 @@ def _couple_plate(case, fe: SolverInfo, pd: SolverInfo) -> Interface:
         _check_digest(case, who, info)
     fe_in, fe_out, pd_in, pd_out = names["FE", "input"], names["FE", "output"], names["PD", "input"], names["PD", "output"]
     w_fe, w_pd = plate_maps(case, fe, pd, fe_in, fe_out, pd_in, pd_out, CouplingError)
-    return Interface(fe_in, fe_out, pd_in, pd_out, w_fe, w_pd, plate_layout(case).zone)
+    if case.schwarz.junction == "graded":
+        from pdfe.solvers.plate_junction import zone_start
+
+        zone = (zone_start(case.coupling.x_interface, case.coupling.zone_length, case.pd.dx, case.fe.dx, case.pd.horizon_factor),
+                case.coupling.x_interface)
+    else:
+        zone = plate_layout(case).zone
+    return Interface(fe_in, fe_out, pd_in, pd_out, w_fe, w_pd, zone)
 
 
 def _endpoint(s: Solver | Endpoint, name: str) -> Endpoint:
@@ -283,7 +290,12 @@ class Schwarz:
         return res
 
     def _layer_values(self, ep: Endpoint, info: SolverInfo, layer: str) -> np.ndarray:
-        return ep.fields()["u"][np.asarray(info.layers[layer].nodes)]
+        """The committed values of an output layer: displacements (m) from the fields; a force
+        layer's start value is zero (a junction that exchanges forces starts from rest)."""
+        nodes = np.asarray(info.layers[layer].nodes)
+        if getattr(info.layers[layer], "quantity", "displacement") == "force":
+            return np.zeros((nodes.size, info.dim))
+        return ep.fields()["u"][nodes]
 
     def _own_step(self, k: int, step: int) -> int:
         """Solver ``k``'s own step index at PD step ``step`` (the FE steps once per window when subcycling)."""

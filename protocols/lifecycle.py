@@ -33,6 +33,7 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, PlainSeriali
 PROTOCOL_VERSION = 2
 
 LayerRole = Literal["input", "output"]
+LayerQuantity = Literal["displacement", "force"]
 
 #: capability names a solver can declare (see docs/protocol.md, section "Capabilities")
 CAP_CHECKPOINT = "checkpoint"
@@ -59,14 +60,19 @@ Coordinates = Annotated[np.ndarray, BeforeValidator(_coordinates), PlainSerializ
 class LayerInfo(BaseModel):
     """A named set of nodes through which a solver exchanges interface values.
 
-    An *input* layer receives Dirichlet displacements; an *output* layer is read. ``nodes``
-    are indices into the solver's nodes; values travel as ``[len(nodes), dim]`` arrays.
+    ``quantity = "displacement"`` (the default, Schwarz): an *input* layer receives Dirichlet
+    displacements (m) for the step, an *output* layer is read as trial displacements (m).
+    ``quantity = "force"`` (a force-exchange junction): an *input* layer receives forces (N)
+    added to its nodes' external force for the step (the nodes stay free), an *output* layer
+    is read as the solver's own internal force -K_own u (N) at the trial state. ``nodes`` are
+    indices into the solver's nodes; values travel as ``[len(nodes), dim]`` arrays.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
     role: LayerRole
     nodes: list[int]
+    quantity: LayerQuantity = "displacement"
 
 
 class SubdomainInfo(BaseModel):

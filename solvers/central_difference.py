@@ -43,8 +43,11 @@ class CentralDifferenceSolver(LumpedLinearSolver, SplitStep):
         # rows of K_B for each output layer: its next displacements can be computed from them
         # alone as soon as the input data has arrived (see early_output)
         self._k_b_rows = {}
+        self._force_next: dict[str, tuple[np.ndarray, sp.csr_matrix]] = {}
         for ln, li in self.layer_info.items():
-            if li.role == "output":
+            if li.role == "output" and li.quantity == "force":
+                self._force_next[ln] = self._force_neighbourhood(ln)
+            elif li.role == "output":
                 kb = sp.csr_matrix(self._k_b[self._layer_dofs[ln]])
                 kb.sort_indices()
                 self._k_b_rows[ln] = kb
@@ -57,6 +60,19 @@ class CentralDifferenceSolver(LumpedLinearSolver, SplitStep):
             if k is None:
                 raise RuntimeError("PDFE_KERNELS=numba, but the compiled kernels cannot be loaded (is numba installed?)")
             self._kernel = kernels.CompiledKernel.attach(self, k)
+
+    def _force_neighbourhood(self, layer: str) -> tuple[np.ndarray, sp.csr_matrix]:
+        """(dofs N, K rows of the layer restricted to the columns N): what early_output of a force
+        layer needs; N must be free or fixed dofs (their next displacement follows from this step)."""
+        k = sp.csr_matrix(self.stiffness[self._layer_dofs[layer]])
+        k.sort_indices()
+        cols = np.unique(k.indices)
+        if np.intersect1d(cols, self._presc_idx).size:
+            raise ValueError(f"{self.name}: force output layer {layer!r} is coupled to prescribed dofs (a drive or a displacement input layer)")
+        remap = -np.ones(self.mass.size, dtype=np.int64)
+        remap[cols] = np.arange(cols.size)
+        local = sp.csr_matrix((k.data, remap[k.indices], k.indptr), shape=(k.shape[0], cols.size))
+        return cols.astype(np.int64), local
 
     @property
     def kernel(self) -> str:
@@ -104,6 +120,8 @@ class CentralDifferenceSolver(LumpedLinearSolver, SplitStep):
             tr.v += c.v
             np.multiply(tr.v, dt, out=tr.u)
             tr.u += c.u
+        if self.load is not None:
+            self._load_at(self.t + dt)
         if self.drive is not None:
             self._drive_value(self.t + dt)
             tr.u[self._drive_idx] = self._presc_vals[: self._in_off]
@@ -143,7 +161,7 @@ class CentralDifferenceSolver(LumpedLinearSolver, SplitStep):
         """Compiled path of :meth:`correct` once the input data is in f: the strain energy (J, numpy's
         dot), a_{n+1}, v_{n+1}, prescribed and driven velocities (m/s)."""
         tr = self._tr
-        tr.strain = 0.5 * float(np.dot(tr.u, self._f))  # BLAS, as the numpy step: bitwise its energy
+        tr.strain = self._strain_energy(tr.u, self._f)  # BLAS, as the numpy step: bitwise its energy
         self._kernel.finish()
         if self.drive is not None:
             tr.v[self._drive_idx] = self.drive.du(self.t + self.dt)
@@ -151,7 +169,10 @@ class CentralDifferenceSolver(LumpedLinearSolver, SplitStep):
         self._trial = True
 
     def trial_values(self, layer: str) -> np.ndarray:
-        """Trial displacements (m, ``[n_layer, dim]``) on ``layer`` after :meth:`predict` (a copy)."""
+        """Trial displacements (m, ``[n_layer, dim]``) on ``layer`` after :meth:`predict` (a copy);
+        on a force layer, the own internal force -K u_{n+1} (N)."""
+        if layer in self._force_next:
+            return self._own_force(layer, self._tr.u)
         return self._layer_values(self._tr.u, layer)
 
     def early_output(self, layer: str) -> np.ndarray:
@@ -163,6 +184,8 @@ class CentralDifferenceSolver(LumpedLinearSolver, SplitStep):
         path sends it before doing the bulk of the step, which shortens the critical path of
         the exchange to a few rows.
         """
+        if layer in self._force_next:
+            return self._early_force(layer)
         rows = self._layer_dofs[layer]
         dt = self.dt
         hdt = 0.5 * dt
@@ -175,6 +198,23 @@ class CentralDifferenceSolver(LumpedLinearSolver, SplitStep):
         v = self._tr.v[rows] + a * hdt  # v_{n+1}
         vh = a * hdt + v  # v_{n+3/2}
         return (vh * dt + self._tr.u[rows]).reshape(-1, self.dim)  # u_{n+2}
+
+    def _early_force(self, layer: str) -> np.ndarray:
+        """-K u_{n+2} (N) on a force output layer: u_{n+2} of the dofs its rows reach, with the
+        arithmetic of correct(); commit(); predict() on them (so bitwise the next trial_values)."""
+        cols, k = self._force_next[layer]
+        dt = self.dt
+        hdt = 0.5 * dt
+        f = self._f[cols]
+        if self.f_ext is not None:
+            np.subtract(f, self.f_ext[cols], out=f)
+        a = f * self._neg_inv_m[cols]
+        v = self._tr.v[cols] + a * hdt
+        vh = a * hdt + v
+        u = vh * dt + self._tr.u[cols]
+        out = np.zeros(k.shape[0])
+        matvec_add(k, u, out)
+        return (-out).reshape(-1, self.dim)
 
     def restore_checkpoint(self) -> None:
         super().restore_checkpoint()

@@ -156,13 +156,20 @@ class LumpedLinearSolver(Solver, Checkpointing):
     stiffness: sparse stiffness (N/m) on the dofs.
     dt: time step (s).
     fixed: dofs held at u = 0.
-    layers: ``{name: (role, node indices)}``; input layers are prescribed by ``set_interface``.
+    layers: ``{name: (role, node indices)}`` or ``(role, node indices, quantity)``: displacement
+        input layers are prescribed by ``set_interface``; a ``"force"`` input layer's values (N)
+        are the external force of its (free) dofs for the step, a ``"force"`` output layer reads
+        the solver's own internal force -K u (N) there (a force-exchange junction).
     drive: optional prescribed motion of some dofs.
     u0, v0: initial displacement (m) and velocity (m/s) per dof; default zero.
     probes: dofs whose displacement is recorded at every commit.
     subdomains: ``{name: (model, node indices)}`` for output (default: all nodes, model=kind).
     f_ext: constant external forces (N) per dof, default zero.
     load: optional time-dependent external force (:class:`Load`), added to ``f_ext``.
+    kinetic_mass: masses (kg per dof) of the kinetic energy when they differ from the integration
+        masses (nodes shared with another solver count their mass once over both); default ``mass``.
+    strain_weights: per-dof weights w of the strain energy sum_i w_i u_i (K u)_i / 2 (0 on the
+        nodes another solver owns); default all 1, i.e. u.K u / 2.
     dt_critical: largest stable step (s); computed by the integrator when None.
     coupling_zone: x range (m) of a monolithic coupling's zone, reported by :meth:`describe`.
     config_digest: sha256 of the configuration the solver was built from (reported at the handshake).
@@ -188,6 +195,8 @@ class LumpedLinearSolver(Solver, Checkpointing):
         subdomains: Mapping[str, tuple[str, np.ndarray]] | None = None,
         f_ext: np.ndarray | None = None,
         load: Load | None = None,
+        kinetic_mass: np.ndarray | None = None,
+        strain_weights: np.ndarray | None = None,
         dt_critical: float | None = None,
         coupling_zone: tuple[float, float] | None = None,
         config_digest: str = "",
@@ -213,11 +222,18 @@ class LumpedLinearSolver(Solver, Checkpointing):
         self._split_stiffness()
         self.f_ext = None if f_ext is None else np.asarray(f_ext, dtype=float)
         self.load = load
-        if load is not None:
-            if np.shape(load.force) != (n,):
-                raise ValueError(f"{name}: load force has shape {list(np.shape(load.force))}, expected [{n}] (one per dof)")
+        if load is not None and np.shape(load.force) != (n,):
+            raise ValueError(f"{name}: load force has shape {list(np.shape(load.force))}, expected [{n}] (one per dof)")
+        if load is not None or self._force_idx.size:
             self._f_base = np.zeros(n) if self.f_ext is None else self.f_ext.copy()
             self.f_ext = self._f_base.copy()
+            pre = self._f_base[self._force_idx] if load is None else self._f_base[self._force_idx] + load.force[self._force_idx]
+            if np.any(pre != 0.0):
+                raise ValueError(f"{name}: force input layers take the whole external force of their dofs: f_ext and load must be 0 there")
+        self._w_strain = None if strain_weights is None else np.ascontiguousarray(strain_weights, dtype=float).reshape(n)
+        self._m_kin = self.mass if kinetic_mass is None else np.ascontiguousarray(kinetic_mass, dtype=float)
+        if self._m_kin.shape != self.mass.shape:
+            raise ValueError(f"{name}: kinetic_mass has shape {list(self._m_kin.shape)}, expected [{n}]")
         self.dt_critical = self._critical_dt() if dt_critical is None else float(dt_critical)
         self._init_state(u0, v0)
         self.probes = np.asarray(probes or [], dtype=np.int64)
@@ -238,20 +254,34 @@ class LumpedLinearSolver(Solver, Checkpointing):
         self._layer_dofs: dict[str, np.ndarray] = {}
         presc: list[int] = list(self.drive.dofs) if self.drive is not None else []
         self._in_off = len(presc)
-        for lname, (role, nodes) in layers.items():
+        forces: list[int] = []
+        self._force_slices: dict[str, slice] = {}
+        self._force_out: dict[str, sp.csr_matrix] = {}
+        for lname, spec in layers.items():
+            role, nodes, quantity = (*spec, "displacement")[:3]
             if role not in ("input", "output"):
                 raise ValueError(f"{self.name}: layer {lname!r} has role {role!r}; valid: 'input', 'output'")
+            if quantity not in ("displacement", "force"):
+                raise ValueError(f"{self.name}: layer {lname!r} has quantity {quantity!r}; valid: 'displacement', 'force'")
             nodes = np.asarray(nodes, dtype=np.int64)
-            self.layer_info[lname] = LayerInfo(role=role, nodes=nodes.tolist())
+            self.layer_info[lname] = LayerInfo(role=role, nodes=nodes.tolist(), quantity=quantity)
             dofs = node_dofs(nodes, self.dim)
             self._layer_dofs[lname] = dofs
-            if role == "input":
+            if role == "input" and quantity == "force":
+                self._force_slices[lname] = slice(len(forces), len(forces) + dofs.size)
+                forces.extend(dofs.tolist())
+            elif role == "input":
                 self._layer_slices[lname] = slice(len(presc), len(presc) + dofs.size)
                 presc.extend(dofs.tolist())
+        self._force_idx = np.asarray(forces, dtype=np.int64)
+        self._force_vals = np.zeros(self._force_idx.size)
         self._presc_idx = np.asarray(presc, dtype=np.int64)
         if np.unique(self._presc_idx).size != self._presc_idx.size or np.intersect1d(self._presc_idx, self.fixed).size:
             raise ValueError(f"{self.name}: a dof is prescribed twice (drive, input layers and fixed dofs overlap)")
         self._in_idx = self._presc_idx[self._in_off :]
+        if self._force_idx.size and (np.unique(self._force_idx).size != self._force_idx.size
+                                     or np.intersect1d(self._force_idx, np.concatenate([self._presc_idx, self.fixed])).size):
+            raise ValueError(f"{self.name}: a force input layer's dofs must be free and appear once")
         n = self.mass.size
         free = np.ones(n, dtype=bool)
         free[self.fixed] = False
@@ -315,16 +345,25 @@ class LumpedLinearSolver(Solver, Checkpointing):
         f = self._f
         if self._in_idx.size:
             matvec_add(self._k_b, s.u[self._in_idx], f)
-        s.strain = 0.5 * float(np.dot(s.u, f))
+        s.strain = self._strain_energy(s.u, f)
         if self.f_ext is not None:
             np.subtract(f, self.f_ext, out=f)
         np.multiply(f, self._neg_inv_m, out=s.a)
+
+    def _strain_energy(self, u: np.ndarray, ku: np.ndarray) -> float:
+        """u.K u / 2 (J), or sum_i w_i u_i (K u)_i / 2 with ``strain_weights`` (the nodes this
+        solver owns, when it shares a band with another solver)."""
+        if self._w_strain is None:
+            return 0.5 * float(np.dot(u, ku))
+        return 0.5 * float(np.dot(u * self._w_strain, ku))
 
     def _load_at(self, t: float) -> None:
         """Set the external force (N) to its value at ``t`` (s) when it depends on time."""
         if self.load is not None:
             np.multiply(self.load.force, self.load.g(t), out=self.f_ext)
             self.f_ext += self._f_base
+            if self._force_idx.size:
+                self.f_ext[self._force_idx] = self._force_vals
 
     def _drive_value(self, t: float) -> None:
         """Write the drive's displacement at ``t`` (s) into the prescribed values."""
@@ -355,20 +394,50 @@ class LumpedLinearSolver(Solver, Checkpointing):
         )
 
     def set_interface(self, layer: str, values: np.ndarray) -> None:
+        if layer in self._force_slices:
+            self._set_forces(layer, values)
+            return
         sl = self._layer_slices.get(layer)
         if sl is None:
-            raise KeyError(f"{self.name}: {layer!r} is not an input layer; valid input layers: {sorted(self._layer_slices)}")
+            raise KeyError(f"{self.name}: {layer!r} is not an input layer; valid input layers: {sorted(self._layer_slices) + sorted(self._force_slices)}")
         v = np.asarray(values, dtype=float)
         n_layer = (sl.stop - sl.start) // self.dim
         if v.size != sl.stop - sl.start or v.shape not in ((n_layer, self.dim), (n_layer * self.dim,)):
             raise ValueError(f"{self.name}: layer {layer!r} takes values of shape [{n_layer}, {self.dim}], got {list(v.shape)}")
         self._presc_vals[sl] = v.reshape(-1)
 
+    def _set_forces(self, layer: str, values: np.ndarray) -> None:
+        """Forces (N, ``[n_layer, dim]``) of a force input layer: its dofs' external force for the step."""
+        sl = self._force_slices[layer]
+        v = np.asarray(values, dtype=float)
+        n_layer = (sl.stop - sl.start) // self.dim
+        if v.size != sl.stop - sl.start or v.shape not in ((n_layer, self.dim), (n_layer * self.dim,)):
+            raise ValueError(f"{self.name}: layer {layer!r} takes values of shape [{n_layer}, {self.dim}], got {list(v.shape)}")
+        self._force_vals[sl] = v.reshape(-1)
+        self.f_ext[self._force_idx[sl]] = self._force_vals[sl]
+
+    def _own_force(self, layer: str, u: np.ndarray) -> np.ndarray:
+        """-K u (N, ``[n_layer, dim]``) on a force output layer's dofs for displacement u (m)."""
+        k = self._force_out.get(layer)
+        if k is None:
+            k = sp.csr_matrix(self.stiffness[self._layer_dofs[layer]])
+            k.sort_indices()
+            self._force_out[layer] = k
+        f = np.zeros(k.shape[0])
+        matvec_add(k, u, f)
+        return (-f).reshape(-1, self.dim)
+
+    def _is_force(self, layer: str) -> bool:
+        li = self.layer_info.get(layer)
+        return li is not None and li.quantity == "force"
+
     def get_interface(self, layer: str) -> np.ndarray:
         if not self._trial:
             raise CallOrderError(f"{self.name}: get_interface({layer!r}) needs a trial step: call step() first")
         if layer not in self._layer_dofs:
             raise KeyError(f"{self.name}: unknown layer {layer!r}; valid layers: {sorted(self._layer_dofs)}")
+        if self._is_force(layer):
+            return self._own_force(layer, self._tr.u)
         return self._layer_values(self._tr.u, layer)
 
     def commit(self) -> None:
@@ -399,7 +468,7 @@ class LumpedLinearSolver(Solver, Checkpointing):
 
     def _record(self) -> None:
         c = self._c
-        kin = 0.5 * float(np.dot(self.mass, c.v * c.v))
+        kin = 0.5 * float(np.dot(self._m_kin, c.v * c.v))
         self.history.append(self.step_index, self.t, c.u[self.probes], kin, c.strain)
 
     def fields(self) -> dict[str, np.ndarray]:
@@ -411,7 +480,7 @@ class LumpedLinearSolver(Solver, Checkpointing):
 
     def energies(self) -> dict[str, float]:
         c = self._c
-        kin = 0.5 * float(np.dot(self.mass, c.v * c.v))
+        kin = 0.5 * float(np.dot(self._m_kin, c.v * c.v))
         return {"kinetic": kin, "strain": c.strain, "total": kin + c.strain}
 
     @property

@@ -20,6 +20,9 @@ from pdfe.solvers.lumped import Drive, Load
 from pdfe.solvers.pd_plate import build_pd_plate, dofs_of
 from pdfe.solvers.plate_partition import PlateLayout, plate_layout
 
+#: the layers of the graded junction's partitioned form (quantity "force", on the shared column x_a)
+ZONE_IN, ZONE_OUT = "zone_force_in", "zone_force"
+
 
 def _gauss(amplitude: float, t0: float, tau: float):
     """u(t) = A exp(-((t - t0) / tau)^2) and its derivative (units of A, per s)."""
@@ -77,18 +80,33 @@ def _probes(x: np.ndarray, case) -> list[int]:
     return out
 
 
+def _owned(layers: dict, n_nodes: int) -> np.ndarray | None:
+    """Per-dof weights: 0 on the input-layer nodes (the other solver owns them), else 1; None without layers."""
+    if not layers:
+        return None
+    w = np.ones(2 * n_nodes)
+    for role, nodes, *_ in layers.values():
+        if role == "input":
+            w[dofs_of(nodes)] = 0.0
+    return w
+
+
 def build_fe_plate_solver(case, role: str = "reference", name: str | None = None, layout: PlateLayout | None = None) -> CentralDifferenceSolver:
     """Plane-stress FE plate (scikit-fem, lumped mass): the whole plate, or the FE Schwarz subdomain [0, x_I + n2 dx_FE]."""
     from pdfe.cases.loader import case_digest
 
+    if role == "schwarz" and case.schwarz.junction == "graded":
+        return graded_side(case, "fe", name)
     g, mat = case.geometry, case.material
     lay = None if role == "reference" else (layout or plate_layout(case))
     length = g.Lx if lay is None else lay.fe_x_end
     p = build_fe_plate(length, g.Ly, case.fe.dx, mat.E, mat.rho, g.h, mat.nu, case.fe.element, periodic_y=g.periodic_y, fix_x0=True)
     x = p.x
+    layers = {} if lay is None else lay.fe_layers(x)
+    w = _owned(layers, x.shape[0])
     return CentralDifferenceSolver(
         kind="fe", name=name or f"fe-{role}", x=x, mass=p.mass, stiffness=p.stiffness, dt=case.time.dt,
-        fixed=p.fixed_dofs, layers={} if lay is None else lay.fe_layers(x),
+        fixed=p.fixed_dofs, layers=layers, strain_weights=w, kinetic_mass=None if w is None else p.mass * w,
         drive=edge_drive(case, x, 0.0) if lay is None else None,
         load=point_source(case, x, p.mass[0::2] / mat.rho),
         probes=_probes(x, case), subdomains={"fe": ("fe", np.arange(x.shape[0]))}, config_digest=case_digest(case),
@@ -100,6 +118,8 @@ def build_pd_plate_solver(case, role: str = "reference", name: str | None = None
     Schwarz subdomain [x_I - (n1 - 1) dx, Lx]; the drive on the nodes within delta of x = Lx."""
     from pdfe.cases.loader import case_digest
 
+    if role == "schwarz" and case.schwarz.junction == "graded":
+        return graded_side(case, "pd", name)
     g, mat, pd = case.geometry, case.material, case.pd
     lay = None if role == "reference" else (layout or plate_layout(case))
     x0 = 0.0 if lay is None else lay.pd_x_start
@@ -108,9 +128,56 @@ def build_pd_plate_solver(case, role: str = "reference", name: str | None = None
                        calibration=None if pd.calibration == "none" else pd.calibration, form=pd.micromodulus)
     x = p.x
     real = np.flatnonzero(x[:, 0] > -1e-9 * g.Lx)
+    layers = {} if lay is None else lay.pd_layers(x)
+    w = _owned(layers, x.shape[0])
     return CentralDifferenceSolver(
         kind="pd", name=name or f"pd-{role}", x=x, mass=p.mass, stiffness=p.stiffness, dt=case.time.dt,
-        fixed=p.fixed_dofs, layers={} if lay is None else lay.pd_layers(x),
+        fixed=p.fixed_dofs, layers=layers, strain_weights=w, kinetic_mass=None if w is None else p.mass * w,
         drive=edge_drive(case, x, p.delta), load=point_source(case, x, np.full(x.shape[0], p.volume)),
         probes=_probes(x, case), subdomains={"pd": ("pd", real)}, config_digest=case_digest(case),
+    )
+
+
+def zone_junction(case, split: str = "column"):
+    """The case's graded-zone junction (``solvers.plate_junction.build_zone_junction``)."""
+    from pdfe.solvers.fe_plate import plane_stress_D
+    from pdfe.solvers.plate_junction import build_zone_junction
+
+    g, mat, pd = case.geometry, case.material, case.pd
+    return build_zone_junction(g.Lx, g.Ly, case.coupling.x_interface, case.coupling.zone_length, pd.dx, case.fe.dx, mat.E, mat.rho,
+                               g.h, pd.horizon_factor, periodic_y=g.periodic_y, fix_x0=True,
+                               calibration=None if pd.calibration == "none" else pd.calibration,
+                               D_fe=plane_stress_D(mat.E, mat.nu), profile=case.coupling.zone_profile, split=split)
+
+
+def graded_side(case, side: str, name: str | None = None) -> CentralDifferenceSolver:
+    """One solver of the graded junction's partitioned form (``solvers.plate_junction.zone_sides``).
+
+    FE: the coarse mesh up to the column x_a; PD: the fine grid from x_a on (bonds and the zone's
+    quads). Both hold the column x_a with its full mass; each step each sends its own internal
+    force there (layer ``zone_force``, N) and adds the other's (layer ``zone_force_in``), so
+    both integrate the shared nodes bitwise alike. Kinetic energy counts each node's mass once
+    (the shared column's on the PD side), strain energy is each side's own part of u.K u / 2.
+    """
+    from pdfe.cases.loader import case_digest
+    from pdfe.solvers.plate_junction import zone_sides
+
+    z = zone_junction(case)
+    k = 0 if side == "fe" else 1
+    s = zone_sides(z)[k]
+    nodes = (z.fe_nodes, z.pd_nodes)[k]
+    x = z.x[nodes]
+    own = (z.m_fe, z.m_pd)[k][s.dofs]
+    shared = s.shared[0::2] // 2
+    load = point_source(case, x, own[0::2] / case.material.rho)
+    if load is not None and side == "fe":  # the shared column's source force is the PD side's (with its mass)
+        f = load.force.copy()
+        f[s.shared] = 0.0
+        load = Load(f, load.g)
+    return CentralDifferenceSolver(
+        kind=side, name=name or f"{side}-graded", x=x, mass=s.mass, stiffness=s.stiffness, dt=case.time.dt, fixed=s.fixed,
+        layers={ZONE_IN: ("input", shared, "force"), ZONE_OUT: ("output", shared, "force")},
+        drive=edge_drive(case, x, case.delta) if side == "pd" else None, load=load, kinetic_mass=own,
+        probes=_probes(x, case), subdomains={side: (side, np.arange(x.shape[0]))}, coupling_zone=(z.x_a, z.x_I),
+        config_digest=case_digest(case),
     )

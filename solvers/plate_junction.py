@@ -393,6 +393,15 @@ def lattice_D(E: float, h: float, dx: float, m: float = 3.015, calibration: str 
     return np.array([[c["C11"], c["C12"], 0.0], [c["C12"], c["C11"], 0.0], [0.0, 0.0, c["C66"]]])
 
 
+def zone_start(x_I: float, length: float, dx_pd: float, dx_fe: float, m: float = 3.015) -> float:
+    """x_a (m): the coarse FE column where the graded zone's fine grid begins (left of every
+    bond and quad whose weight is not that of pure FE), for a zone of ``length`` (m) ending at x_I."""
+    P = int(math.floor(m + 0.5))
+    S = 0.25 * P * (P - 1)
+    x_g0 = x_I - S * dx_pd - length  # g > 0 only right of here
+    return math.floor((x_g0 - (S + 0.5) * dx_pd) / dx_fe + 1e-9) * dx_fe
+
+
 def build_zone_junction(
     Lx: float = 0.04, Ly: float = 0.02, x_I: float = 0.02, length: float = 0.0, dx_pd: float = 1e-3,
     dx_fe: float = 1e-3, E: float = 1e9, rho: float = 7800.0, h: float = 1e-3, m: float = 3.015,
@@ -419,8 +428,7 @@ def build_zone_junction(
     x_end = x_I - S * dx  # g = 1 from here: omega = 1 at every cut >= x_I
     g = smooth_profile(x_end - length, length, profile)
     zw = ZoneWeights(g, dx, P)
-    x_g0 = x_end - length  # g > 0 only right of here
-    x_a = math.floor((x_g0 - (S + 0.5) * dx) / dx_fe + 1e-9) * dx_fe
+    x_a = zone_start(x_I, length, dx_pd, dx_fe, m)
     if x_a < 2 * dx_fe - _tol(dx):
         raise ValueError(f"the zone reaches x = {x_a:.4g} m: no room for FE left of it in [0, {Lx}] m")
     Dm = plane_stress_D(E) if D_fe is None else np.asarray(D_fe, dtype=float)

@@ -14,8 +14,7 @@ import numpy as np
 
 from pdfe.solvers.central_difference import CentralDifferenceSolver
 from pdfe.solvers.factory import check_dim, check_role
-from pdfe.solvers.plate_factory import _probes, edge_drive, point_source
-from pdfe.solvers.plate_junction import build_zone_junction
+from pdfe.solvers.plate_factory import _probes, edge_drive, point_source, zone_junction
 
 
 def build_zone(case, role: str = "reference") -> CentralDifferenceSolver:
@@ -24,10 +23,8 @@ def build_zone(case, role: str = "reference") -> CentralDifferenceSolver:
 
     check_role(role, ("reference",), "zone")
     check_dim(case, (2,), "zone", "for a bar, pd.transition_length grades the junction of splice and schwarz")
-    g, mat, pd = case.geometry, case.material, case.pd
-    z = build_zone_junction(g.Lx, g.Ly, case.coupling.x_interface, case.coupling.zone_length, pd.dx, case.fe.dx, mat.E, mat.rho,
-                            g.h, pd.horizon_factor, periodic_y=g.periodic_y, fix_x0=True,
-                            calibration=None if pd.calibration == "none" else pd.calibration, profile=case.coupling.zone_profile)
+    mat = case.material
+    z = zone_junction(case)
     x = z.x
     n_coarse = int(z.fe_nodes.size)  # global numbering: the coarse FE nodes first, then the fine grid right of x_a
     return CentralDifferenceSolver(

@@ -17,7 +17,7 @@ from matplotlib.colors import LogNorm  # noqa: E402
 
 from pdfe.coupling_manager.plate_metrics import match_nodes  # noqa: E402
 from pdfe.coupling_manager.results import Result, read_result  # noqa: E402
-from pdfe.reproduction.plotting import _pd_reference, _save  # noqa: E402
+from pdfe.reproduction.figures import pd_reference as _pd_reference, save as _save  # noqa: E402
 
 
 def _scatter(ax, x: np.ndarray, c: np.ndarray, dx: float, **kw):

@@ -21,25 +21,15 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from pdfe.coupling_manager.references import reference_result, triangle_wave_tip  # noqa: E402
+from pdfe.coupling_manager.recording import snapshot_at  # noqa: E402
+from pdfe.coupling_manager.references import triangle_wave_tip  # noqa: E402
 from pdfe.coupling_manager.results import Result, read_result  # noqa: E402
+from pdfe.reproduction.figures import pd_reference as _pd_reference, save as _save  # noqa: E402
 
 TIP_WINDOWS = (5.0e-3, 5.6e-3, 11.0e-3, 22.3e-3)  # s, the paper's zoom windows (Figs. 7, 9, 12, 14)
 TIP_HALF_WIDTH = 0.3e-3  # s
 WAVE_TIMES = (6.8e-5, 1.2e-3)  # s, the paper's snapshot times (Figs. 8, 10, 13, 15)
-DPI = 85
 MAX_LINE_POINTS = 4000
-
-
-def _save(fig, out: Path, name: str) -> list[Path]:
-    out.mkdir(parents=True, exist_ok=True)
-    files = []
-    for ext in ("png", "pdf"):
-        f = out / f"{name}.{ext}"
-        fig.savefig(f, dpi=DPI)
-        files.append(f)
-    plt.close(fig)
-    return files
 
 
 def _decimate(t: np.ndarray, *ys: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -58,19 +48,6 @@ def _load(d: Result | Path | str) -> tuple[dict, dict, object]:
 
 def _label(d, m: dict) -> str:
     return f"{m.get('method', '?')} {Path(d).name}" if not isinstance(d, Result) else f"{m.get('method', '?')} {d.case.name}"
-
-
-def _snapshot_at(res: dict, model: str, time: float) -> tuple[np.ndarray, np.ndarray]:
-    k = int(np.argmin(np.abs(np.asarray(res["snapshot_t"]) - time)))
-    return np.asarray(res[f"x_{model}"]), np.asarray(res[f"snap_{model}"])[k]
-
-
-def _pd_reference(case) -> dict | None:
-    """The cached PD reference of ``case`` (computed if missing)."""
-    try:
-        return reference_result(case, "pd")
-    except Exception:  # noqa: BLE001 - a plot without the reference is still useful
-        return None
 
 
 def plot_tip(dirs: Runs, out: Path, name: str = "tip", labels: list[str] | None = None, reference: bool = True, title: str = "") -> list[Path]:
@@ -148,14 +125,14 @@ def _wave_run(r: dict, m: dict, case, lab: str, col, axes, refs: dict, reference
             refs[key] = _pd_reference(case)
         ref = refs[key]
         if ref is not None:
-            xr, ur = _snapshot_at(ref, "pd", t2)
+            xr, ur = snapshot_at(ref, "pd", t2)
             z = _zone(m, case)
             if "x_pd" in r and m.get("method") != "pd":
-                x, u = _snapshot_at(r, "pd", t2)
+                x, u = snapshot_at(r, "pd", t2)
                 sel = x > z[1]
                 a4.plot(x[sel], u[sel] - np.interp(x[sel], xr, ur), lw=1, color=col, label=f"{lab}: R = {m.get('reflected_amplitude_R', float('nan')):.3g} m")
             elif "x_fe" in r and "x_pd" not in r:
-                x, u = _snapshot_at(r, "fe", t2)
+                x, u = snapshot_at(r, "fe", t2)
                 sel = x >= front - 0.05
                 a4.plot(x[sel], u[sel] - np.interp(x[sel], xr, ur), lw=1, color=col, label=f"{lab} (FE) - PD reference")
 
@@ -184,7 +161,7 @@ def plot_wave(dirs: Runs, out: Path, name: str = "wave", labels: list[str] | Non
         ref = _pd_reference(case0) if any(m.get("method") not in ("fe", "pd") for _, m, _ in runs) else None
         if ref is not None:
             for axx, tt in ((a1, t1), (a2, t2), (a3, t2)):
-                xr, ur = _snapshot_at(ref, "pd", tt)
+                xr, ur = snapshot_at(ref, "pd", tt)
                 axx.plot(xr, ur, color="k", lw=2.2, alpha=0.3, label="PD reference", zorder=0)
     zone = _zone(runs[0][1], case0)
     a1.set_xlim(L - 1.5 * c0 * t1, L)
