@@ -76,6 +76,9 @@ def run_key(case: Case, method: str) -> str:
 
 def estimated_cost(case: Case, method: str) -> float:
     """Rough work of a run (steps x dofs) used to start the longest runs first."""
+    if getattr(case, "dim", 1) == 2:  # a plate: nodes of both grids
+        g = case.geometry
+        return case.n_steps * g.Lx * g.Ly * (1 / case.fe.dx**2 + 30 / case.pd.dx**2)
     L = case.geometry.L
     x_i = case.coupling.x_interface
     if method == "fe":
