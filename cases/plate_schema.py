@@ -79,6 +79,9 @@ class PlatePD(_Strict):
         "none", description="scale the bonds so that the lattice's C11 (or its whole tensor) equals plane-stress elasticity"
     )
     surface_correction: bool = Field(False, description="energy-method surface correction (Madenci & Oterkus)")
+    force_path: Literal["matrix", "bonds"] = Field(
+        "matrix", description="'matrix': the sparse stiffness K u (linear, fastest); 'bonds': the bond-law force function "
+                              "a nonlinear law takes (gather, stretch, law, scatter; solvers/explicit_force.py), for the full PD plate and the Dirichlet PD subdomain")
 
 
 class PlateCoupling(_Strict):

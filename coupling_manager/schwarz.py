@@ -454,11 +454,13 @@ class Schwarz:
         path = open_direct_path(self.fe, self.pd, (f.fe_out, f.fe_in, f.w_fe, pd_shape), (f.pd_out, f.pd_in, f.w_pd, fe_shape),
                                 self.link, self.peer_timeout_s)
         self.log.info("direct data path open (%s link, %s)", self.link, getattr(path, "endpoint", "in process"))
-        n, chunk, per_step = clock.committed + 1, 64, None
+        # the first chunk is short and generously timed (a step's cost is unknown until measured:
+        # a large plate under load takes tens of ms); from then on waits follow the measured step time
+        n, chunk, per_step = clock.committed + 1, 4, None
         while n <= clock.n_steps:
             m = clock.limit(n, chunk)
             t0 = time.perf_counter()
-            rows = path.run(n, m, 2.0 + 20 * (per_step or 1e-3) * m)
+            rows = path.run(n, m, 2.0 + 20 * per_step * m if per_step else 10.0 + 1.0 * m)
             dt_wall = time.perf_counter() - t0
             per_step = dt_wall / m if per_step is None else 0.7 * per_step + 0.3 * dt_wall / m
             if hasattr(path, "peer_timeout_s"):  # a silent peer is noticed after ~100 step times, at least 0.5 s

@@ -130,7 +130,13 @@ def build_pd_plate_solver(case, role: str = "reference", name: str | None = None
     real = np.flatnonzero(x[:, 0] > -1e-9 * g.Lx)
     layers = {} if lay is None else lay.pd_layers(x)
     w = _owned(layers, x.shape[0])
-    return CentralDifferenceSolver(
+    cls, extra = CentralDifferenceSolver, {}
+    if pd.force_path == "bonds":  # the bond-law force function (what a nonlinear law needs); K sets dt_crit only
+        from pdfe.solvers.explicit_force import ExplicitForceSolver
+
+        cls, extra = ExplicitForceSolver, {"force": p.internal_force}
+    return cls(
+        **extra,
         kind="pd", name=name or f"pd-{role}", x=x, mass=p.mass, stiffness=p.stiffness, dt=case.time.dt,
         fixed=p.fixed_dofs, layers=layers, strain_weights=w, kinetic_mass=None if w is None else p.mass * w,
         drive=edge_drive(case, x, p.delta), load=point_source(case, x, np.full(x.shape[0], p.volume)),

@@ -76,3 +76,16 @@ def test_monolithic_kinds_and_the_result_directory(tmp_path):
 def test_bar_only_kinds_refuse_a_plate():
     with pytest.raises(ValueError, match=r"'splice' models bars .*plates run fe, pd, zone or schwarz"):
         build_solver("splice", small())
+
+
+@pytest.mark.parametrize("junction", ["dirichlet"])
+def test_the_bond_law_force_path_gives_the_matrix_results(junction):
+    """pd.force_path = 'bonds' steps through the bond-law force function a nonlinear law would use
+    (ExplicitForceSolver, no split step: the direct path steps twice per exchange); with the linear
+    law it reproduces the sparse-matrix run to round-off, full PD and coupled."""
+    for method in ("pd", "schwarz"):
+        a = run(small(f"schwarz.junction={junction}"), method=method, transport="inproc", quiet=True)
+        b = run(small(f"schwarz.junction={junction}", "pd.force_path=bonds"), method=method, transport="inproc", quiet=True)
+        scale = np.abs(a.arrays["snap_pd"]).max()
+        np.testing.assert_allclose(b.arrays["snap_pd"], a.arrays["snap_pd"], rtol=0, atol=1e-12 * scale)
+        np.testing.assert_allclose(b.arrays["energy"], a.arrays["energy"], rtol=1e-10)
