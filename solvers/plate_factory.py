@@ -176,8 +176,12 @@ def graded_side(case, side: str, name: str | None = None) -> CentralDifferenceSo
     own = (z.m_fe, z.m_pd)[k][s.dofs]
     shared = s.shared[0::2] // 2
     load = point_source(case, x, own[0::2] / case.material.rho)
-    if load is not None and side == "fe":  # the shared column's source force is the PD side's (with its mass)
+    if load is not None:  # the shared column takes its force from the exchange alone: the source's tail there is dropped
         f = load.force.copy()
+        cut = float(np.max(np.abs(f[s.shared]), initial=0.0))
+        if cut > 1e-9 * float(np.max(np.abs(f))):
+            raise ValueError(f"loading.source reaches the graded junction's shared column x = {z.x_a:.6g} m ({cut:.3g} N there): "
+                             "move loading.source.xc into the PD region or shorten coupling.zone_length")
         f[s.shared] = 0.0
         load = Load(f, load.g)
     return CentralDifferenceSolver(
