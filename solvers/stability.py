@@ -38,10 +38,9 @@ def max_frequency_squared(mass: np.ndarray, stiffness: sp.spmatrix, free: np.nda
             import scipy.linalg as sla
 
             band = np.zeros((bw + 1, n))
-            d = scaled.todia()
-            for off, row in zip(d.offsets, d.data):
-                if off >= 0:  # upper form: band[bw - off, j] = A[j - off, j]
-                    band[bw - off, off:] = row[off:]
+            coo = scaled.tocoo()
+            up = coo.col >= coo.row  # upper form: band[bw - off, j] = A[j - off, j]
+            band[bw - (coo.col[up] - coo.row[up]), coo.col[up]] = coo.data[up]
             top = sla.eig_banded(band, lower=False, eigvals_only=True, select="i", select_range=(n - 1, n - 1))
             return float(abs(top[-1]))
     if n <= 400:

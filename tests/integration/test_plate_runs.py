@@ -89,3 +89,21 @@ def test_the_bond_law_force_path_gives_the_matrix_results(junction):
         scale = np.abs(a.arrays["snap_pd"]).max()
         np.testing.assert_allclose(b.arrays["snap_pd"], a.arrays["snap_pd"], rtol=0, atol=1e-12 * scale)
         np.testing.assert_allclose(b.arrays["energy"], a.arrays["energy"], rtol=1e-10)
+
+
+@pytest.mark.parametrize("junction", ["dirichlet", "graded"])
+def test_a_plane_pulse_is_a_one_dimensional_problem(junction):
+    """The 1D limit: with y periodic a plane pulse stays plane (every row of nodes moves alike, u_y = 0)
+    and a plate 8 PD spacings high gives the 20-spacing plate's R and fields; what differs from the
+    bar cases is the physics, not the coupling (a plane wave in a plate sees C11 = E / (1 - nu^2),
+    9/8 of the bar's E, and the 2D lattice disperses unlike the 1D PD bar: docs/plate.md)."""
+    wide = run(small(f"schwarz.junction={junction}"), transport="inproc", quiet=True)
+    narrow = run(small(f"schwarz.junction={junction}", "geometry.Ly=0.008"), transport="inproc", quiet=True)
+    for r in (wide, narrow):
+        x, u = r.arrays["x_pd"], r.arrays["snap_pd"][-1]
+        cols = np.rint(x[:, 0] / 1e-3).astype(int)
+        for c in np.unique(cols)[:: 7]:
+            row = u[cols == c]
+            assert np.ptp(row[:, 0]) <= 1e-13 * np.abs(u).max()  # round-off: rows sum their bonds in different orders
+        assert np.abs(u[:, 1]).max() <= 1e-12 * np.abs(u[:, 0]).max()
+    assert narrow.metrics["reflected_amplitude_R"] == pytest.approx(wide.metrics["reflected_amplitude_R"], rel=1e-9)
