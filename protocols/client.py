@@ -21,7 +21,7 @@ import zmq
 from pdfe.protocols import messages as m
 from pdfe.protocols.lifecycle import PROTOCOL_VERSION, SolverInfo
 from pdfe.protocols.security import ClientKeys, apply_client
-from pdfe.protocols.wire import FrameError, decode_header, encode, validate
+from pdfe.protocols.wire import FrameError, decode_header, encode, encode_fields, send_frames, validate
 
 
 class SolverFailure(RuntimeError):
@@ -49,6 +49,8 @@ class ZmqEndpoint:
     """A solver process behind a DEALER socket (one session). Every wait is bounded."""
 
     transport = "zmq"
+    #: longest blocking receive (ms) before the solver's process is checked and the deadline compared
+    SLICE_MS = 100
 
     def __init__(self, endpoint: str, name: str, process=None, timeout_s: float = 10.0,
                  keys: ClientKeys | None = None, ctx: zmq.Context | None = None):
@@ -59,6 +61,7 @@ class ZmqEndpoint:
         self.sock = self.ctx.socket(zmq.DEALER)
         self.sock.setsockopt(zmq.LINGER, 0)
         self.sock.setsockopt(zmq.SNDTIMEO, 1000)
+        self.sock.setsockopt(zmq.RCVTIMEO, self.SLICE_MS)  # a reply wakes a blocking receive; liveness is checked per slice
         self.sock.setsockopt(zmq.ROUTING_ID, secrets.token_bytes(16))  # kept across reconnects: the session survives them
         if keys is not None and endpoint.startswith("tcp://"):
             apply_client(self.sock, keys.client, keys.server_public)
@@ -77,11 +80,14 @@ class ZmqEndpoint:
     # -- transport ------------------------------------------------------------------------------
     def send(self, msg: m.Request, arrays: dict[str, np.ndarray] | None = None, step: int | None = None, it: int | None = None) -> None:
         """Send a request (the previous one's reply must have been received)."""
+        self._send(encode(msg, arrays), msg.id, msg.op, step, it)
+
+    def _send(self, frames: list, req_id: int, op: str, step: int | None, it: int | None) -> None:
         try:
-            self.sock.send_multipart(encode(msg, arrays), copy=False)
+            send_frames(self.sock, frames)
         except zmq.Again:
-            raise SolverFailure(self.name, "could not send (no connection to the solver)", step, it, msg.op, "timeout") from None
-        self._waiting = (msg.id, msg.op, step, it)
+            raise SolverFailure(self.name, "could not send (no connection to the solver)", step, it, op, "timeout") from None
+        self._waiting = (req_id, op, step, it)
 
     def alive(self) -> str | None:
         """None while the solver's process runs (or is not ours to watch), else how it ended or froze."""
@@ -100,28 +106,31 @@ class ZmqEndpoint:
         timeout = self.timeout_s if timeout_s is None else timeout_s
         deadline = time.monotonic() + timeout
         while True:
-            left = deadline - time.monotonic()
-            if left <= 0:
-                raise SolverFailure(self.name, f"no reply within {timeout:.3g} s (hung?)", step, it, op, "timeout")
-            if self.sock.poll(min(100, max(1, int(left * 1000)))):
-                frames = self.sock.recv_multipart(copy=False)
+            try:
+                frames = self.sock.recv_multipart()  # small replies: copied frames are cheaper than zero-copy ones
+            except zmq.Again:  # a slice passed without a reply
+                frames = None
+            if frames is not None:
                 try:
                     header, arrays = decode_header(frames)
                 except FrameError as err:
                     raise SolverFailure(self.name, f"undecodable reply: {err}", step, it, op, "bad_frame") from None
-                if header.get("id") not in (req_id, -1):
+                if header.get("id") in (req_id, -1):
+                    self._waiting = None
+                    if header.get("ok") is not True:
+                        err = m.ErrorReply.model_validate(header)
+                        raise SolverFailure(self.name, f"[{err.code}] {err.message}", step, it, op, err.code, err.step)
+                    try:
+                        return validate(model, header), arrays
+                    except FrameError as err:
+                        raise SolverFailure(self.name, f"reply does not follow the protocol: {err}", step, it, op, "schema") from None
+                if time.monotonic() < deadline:
                     continue  # a late reply to an earlier, timed-out request
-                self._waiting = None
-                if header.get("ok") is not True:
-                    err = m.ErrorReply.model_validate(header)
-                    raise SolverFailure(self.name, f"[{err.code}] {err.message}", step, it, op, err.code, err.step)
-                try:
-                    return validate(model, header), arrays
-                except FrameError as err:
-                    raise SolverFailure(self.name, f"reply does not follow the protocol: {err}", step, it, op, "schema") from None
             dead = self.alive()
             if dead:
                 raise SolverFailure(self.name, dead, step, it, op, "died")
+            if time.monotonic() >= deadline:
+                raise SolverFailure(self.name, f"no reply within {timeout:.3g} s (hung?)", step, it, op, "timeout")
 
     def request(self, msg: m.Request, arrays=None, model: type[m.Reply] = m.EmptyReply, timeout_s: float | None = None,
                 step: int | None = None, it: int | None = None):
@@ -168,24 +177,41 @@ class ZmqEndpoint:
         self.sock.close(0)
 
     # -- lifecycle -------------------------------------------------------------------------------
+    # The per-step requests are built as the dicts of their fields (the AdvanceRequest's and
+    # CommitRequest's, tests/unit/test_wire.py checks they agree): no model per step; the solver
+    # validates them strictly anyway.
     def advance_send(self, step: int, it: int, inputs: dict[str, np.ndarray], outputs: list[str], commit_step: int | None = None) -> None:
-        self.send(m.AdvanceRequest(**self._s(), step=step, iter=it, outputs=outputs, commit_step=commit_step), inputs, step, it)
+        req_id = self._id()
+        fields = {"op": "advance", "id": req_id, "arrays": None, "session": self.session, "step": step, "iter": it, "outputs": outputs}
+        if commit_step is not None:
+            fields["commit_step"] = commit_step
+        self._send(encode_fields(fields, inputs), req_id, "advance", step, it)
 
     def advance_recv(self, step: int, it: int) -> dict[str, np.ndarray]:
         return self._keep_rows(self.recv(m.AdvanceReply)[1])
 
     def commit_send(self, step: int, it: int = 0) -> None:
-        self.send(m.CommitRequest(**self._s(), step=step, iter=it), None, step, it or None)
+        req_id = self._id()
+        fields = {"op": "commit", "id": req_id, "arrays": None, "session": self.session, "step": step, "iter": it}
+        self._send(encode_fields(fields), req_id, "commit", step, it or None)
 
     def commit_recv(self, step: int) -> None:
         self._keep_rows(self.recv(m.StepReply)[1])
 
     def _keep_rows(self, arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """Set aside the history rows a reply carries; return its other arrays."""
-        rows = split_rows(arrays)
-        if rows is not None:
+        """Set aside the history rows a reply carries (read-only views of its frames, not copied);
+        return its other arrays."""
+        out, rows = {}, {}
+        for k, v in arrays.items():
+            if k.startswith(m.HISTORY_PREFIX):
+                rows[k[len(m.HISTORY_PREFIX):]] = v
+            else:
+                out[k] = v
+        if rows:
+            if "step" in rows:
+                rows["step"] = rows["step"].astype(np.int64)
             self._streamed.append(rows)
-        return {k: v for k, v in arrays.items() if not k.startswith(m.HISTORY_PREFIX)}
+        return out
 
     def take_rows(self) -> list[dict[str, np.ndarray]]:
         """The history rows streamed with replies since the last call."""

@@ -54,7 +54,7 @@ from pdfe.protocols.security import (
     private_dir,
     start_authenticator,
 )
-from pdfe.protocols.wire import F64, FrameError, decode_header, encode, validate
+from pdfe.protocols.wire import F64, FrameError, decode_header, encode, encode_fields, send_frames, validate
 
 log = logging.getLogger("pdfe.server")
 
@@ -169,6 +169,7 @@ class SolverServer:
         self.sock.setsockopt(zmq.LINGER, 0)
         self.sock.setsockopt(zmq.MAXMSGSIZE, self.max_bytes)
         self.sock.setsockopt(zmq.SNDTIMEO, 1000)
+        self.sock.setsockopt(zmq.RCVTIMEO, 250)  # serve_forever's slice: the parent is checked between slices
         self.sock.setsockopt(zmq.ROUTER_HANDOVER, 1)  # a client that reconnects with its routing id keeps its session
         if keys is not None:
             for c in keys.clients:
@@ -181,6 +182,7 @@ class SolverServer:
         self.observers: dict[str, Session] = {}
         self.peer: PeerLinkBase | None = None
         self._checkpoint_step: int | None = None
+        self._ops = {op: getattr(self, f"_op_{op}") for op in m.REQUESTS if op != "hello"}
         self._stop = False
         self._budget = _LogBudget()
 
@@ -197,22 +199,21 @@ class SolverServer:
     # -- main loop ----------------------------------------------------------------------
     def serve_forever(self) -> None:
         """Handle requests until stopped (shutdown, SIGTERM via the caller's handler, parent gone)."""
-        poller = zmq.Poller()
-        poller.register(self.sock, zmq.POLLIN)
         try:
             while not self._stop:
-                if not poller.poll(250):
+                try:  # a blocking receive bounded by RCVTIMEO: a request wakes it without a poll first
+                    frames = self.sock.recv_multipart(copy=False)
+                except zmq.Again:
                     if self.parent_pid is not None and os.getppid() != self.parent_pid:
                         log.warning("parent %d is gone: exiting", self.parent_pid)
                         break
                     continue
-                frames = self.sock.recv_multipart(copy=False)
                 if len(frames) < 2:
                     continue  # an identity frame alone: nothing to answer
                 ident = frames[0].bytes
                 reply = self._handle(ident, frames[1:])
                 try:
-                    self.sock.send_multipart([ident, *reply], copy=False)
+                    send_frames(self.sock, [ident, *reply])
                 except zmq.Again:
                     log.warning("reply to a client that no longer reads was dropped")
         finally:
@@ -257,7 +258,7 @@ class SolverServer:
                 key = _request_digest(header, arrays)
                 if key == sess.cache_key and sess.cache_reply is not None:  # a retry: answer again, never twice
                     return _with_id(sess.cache_reply, req.id)
-            reply = getattr(self, f"_op_{req.op}")(req, arrays, sess)
+            reply = self._ops[req.op](req, arrays, sess)
             if key is not None:
                 sess.cache_key, sess.cache_reply = key, reply
             return reply
@@ -345,7 +346,7 @@ class SolverServer:
             want = (len(li.nodes), info.dim)
             if vals.shape != want:
                 raise _Fail("bad_shape", f"input layer {name!r} takes values of shape {list(want)}, got {list(vals.shape)}")
-            if not np.all(np.isfinite(vals)):
+            if not np.isfinite(vals).all():
                 raise _Fail("non_finite", f"input layer {name!r}: values must be finite")
 
     def _trial_pending(self) -> bool:
@@ -357,27 +358,37 @@ class SolverServer:
             if name not in info.layers:
                 raise _Fail("bad_layer", f"unknown output layer {name!r}; layers: {sorted(info.layers)}")
         self._check_inputs(arrays)
+        committed = self.committed
         if req.commit_step is not None:
-            if req.commit_step != self.committed + 1 or req.step != req.commit_step + 1:
-                raise _Fail("out_of_order_step", f"advance step {req.step} with commit_step {req.commit_step}, but the last committed step is {self.committed}")
-        else:
-            self._expect(req.step, "advance")
-        rows = {}
+            if req.commit_step != committed + 1 or req.step != req.commit_step + 1:
+                raise _Fail("out_of_order_step", f"advance step {req.step} with commit_step {req.commit_step}, but the last committed step is {committed}")
+        elif req.step != committed + 1:
+            raise _Fail("out_of_order_step", f"advance for step {req.step}, but the last committed step is {committed}: expected step {committed + 1}")
+        out = {}
+        rows = None
         if req.commit_step is not None:
             s.commit()
             rows = self._rows(req.commit_step)
         for name, vals in arrays.items():
             s.set_interface(name, vals)
         s.step()
-        out = {name: np.array(s.get_interface(name), dtype=F64) for name in req.outputs}
-        for name, vals in out.items():
-            if not np.all(np.isfinite(vals)):
+        for name in req.outputs:
+            vals = np.array(s.get_interface(name), dtype=F64)
+            if not np.isfinite(vals).all():
                 s.rollback()
                 raise RuntimeError(f"non-finite displacements on layer {name!r} in the trial of step {req.step}: the step is unstable")
-        return encode(m.AdvanceReply(id=req.id, step=req.step), {**out, **rows})
+            out[name] = vals
+        if rows:
+            out.update(rows)
+        # the AdvanceReply's fields, without building the model on every step (tests/unit/test_wire.py checks they agree)
+        return encode_fields({"ok": True, "id": req.id, "arrays": None, "step": req.step}, out)
 
     def _rows(self, first: int) -> dict[str, np.ndarray]:
-        """History rows from step ``first`` on, as the arrays replies carry them."""
+        """History rows from step ``first`` on, as the arrays replies carry them (float64)."""
+        if first == self.committed:  # the one row of the step just committed: from last_row, no history copy
+            r = np.array(self.solver.last_row(), dtype=F64)  # a copy: the cached reply keeps it
+            return {m.HISTORY_PREFIX + "step": r[0:1], m.HISTORY_PREFIX + "t": r[1:2], m.HISTORY_PREFIX + "probes": r[None, 4:],
+                    m.HISTORY_PREFIX + "kinetic": r[2:3], m.HISTORY_PREFIX + "strain": r[3:4]}
         return {m.HISTORY_PREFIX + k: np.asarray(v, dtype=F64) for k, v in self.solver.probe_history(first).items()}
 
     def _op_commit(self, req: m.CommitRequest, arrays, sess) -> list:
@@ -387,7 +398,7 @@ class SolverServer:
 
     def _step_reply(self, req_id: int, arrays: dict | None = None) -> list:
         n = self.committed
-        return encode(m.StepReply(id=req_id, step=n, t=float(n * self.info.dt)), arrays)
+        return encode_fields({"ok": True, "id": req_id, "arrays": None, "step": n, "t": float(n * self.info.dt)}, arrays)
 
     def _op_rollback(self, req: m.RollbackRequest, arrays, sess) -> list:
         self._expect(req.step, "rollback")
@@ -600,10 +611,9 @@ class SolverServer:
 
 def _request_digest(header: dict, arrays: dict[str, np.ndarray]) -> bytes:
     """What identifies a retried request: every field but the id, and the array bytes."""
-    h = hashlib.blake2b(digest_size=16)
-    h.update(msgpack.packb(sorted((k, v) for k, v in header.items() if k != "id"), use_bin_type=True))
+    h = hashlib.blake2b(msgpack.packb(sorted((k, v) for k, v in header.items() if k != "id"), use_bin_type=True), digest_size=16)
     for a in arrays.values():
-        h.update(a.tobytes())
+        h.update(a.data if a.flags.c_contiguous else a.tobytes())
     return h.digest()
 
 

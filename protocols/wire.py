@@ -9,10 +9,12 @@ nesting depth is bounded, and every shape is checked against the bytes that came
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import msgpack
 import numpy as np
+import zmq
 from pydantic import BaseModel, ValidationError
 
 F64 = np.dtype("<f8")
@@ -35,14 +37,35 @@ class FrameError(ValueError):
 
 def encode(msg: BaseModel, arrays: dict[str, np.ndarray] | None = None) -> list[bytes | memoryview]:
     """Frames of ``msg`` with ``arrays`` attached (their shapes are written into ``msg.arrays``)."""
-    arrays = arrays or {}
-    header = msg.model_dump(mode="json", exclude_none=True)  # optional fields left out when unset
-    header["arrays"] = {k: list(np.shape(v)) for k, v in arrays.items()}
-    frames: list[bytes | memoryview] = [msgpack.packb(header, use_bin_type=True)]
-    for v in arrays.values():
-        a = np.ascontiguousarray(v, dtype=F64)
-        frames.append(memoryview(a).cast("B") if a.size else b"")
-    return frames
+    return encode_fields(msg.model_dump(mode="json", exclude_none=True), arrays)  # optional fields left out when unset
+
+
+def encode_fields(header: dict[str, Any], arrays: dict[str, np.ndarray] | None = None) -> list[bytes | memoryview]:
+    """Frames of a message given as the dict of its fields, exactly as :func:`encode` makes them of
+    the model holding those fields (for the per-step replies and requests, built without a model)."""
+    frames: list[bytes | memoryview] = []
+    shapes = {}
+    if arrays:
+        for k, v in arrays.items():
+            a = v if type(v) is np.ndarray and v.dtype == F64 and v.flags.c_contiguous else np.ascontiguousarray(v, dtype=F64)
+            shapes[k] = list(a.shape)
+            frames.append(memoryview(a).cast("B") if a.size else b"")
+    header["arrays"] = shapes
+    return [msgpack.packb(header, use_bin_type=True), *frames]
+
+
+_SNDMORE = int(zmq.SNDMORE)
+#: frames below this size are copied into ZeroMQ's message (cheaper than tracking a zero-copy buffer)
+COPY_BELOW = 1 << 16
+
+
+def send_frames(sock: zmq.Socket, frames: list) -> None:
+    """Send ``frames`` as one multipart message: what ``sock.send_multipart`` does, without its
+    per-frame flag arithmetic on enums (measurable in the relayed per-step path); small frames
+    are copied, large ones sent without a copy. Raises zmq.Again like ``send_multipart``."""
+    last = len(frames) - 1
+    for i, f in enumerate(frames):
+        sock.send(f, _SNDMORE if i < last else 0, copy=len(f) < COPY_BELOW)
 
 
 def _buffer(frame) -> memoryview | bytes:
@@ -54,14 +77,12 @@ def _depth(obj: Any) -> int:
     deepest, stack = 0, [(obj, 1)]
     while stack:
         o, d = stack.pop()
-        if isinstance(o, dict):
-            deepest = max(deepest, d)
-            if d <= MAX_DEPTH:
-                stack.extend((v, d + 1) for v in o.values())
-        elif isinstance(o, list):
-            deepest = max(deepest, d)
-            if d <= MAX_DEPTH:
-                stack.extend((v, d + 1) for v in o)
+        if d > deepest:
+            deepest = d
+        if d <= MAX_DEPTH:
+            for v in (o.values() if type(o) is dict else o):
+                if type(v) is dict or type(v) is list:  # what msgpack.unpackb makes of maps and arrays
+                    stack.append((v, d + 1))
     return deepest
 
 
@@ -94,7 +115,7 @@ def decode_header(frames: list, max_bytes: int | None = None) -> tuple[dict[str,
         raise FrameError("bad_frame", f"frame 0 must be a msgpack map, got {type(header).__name__}")
     rid = header.get("id", -1)
     req_id = rid if type(rid) is int and 0 <= rid <= 2**53 else -1
-    if _depth(header) > MAX_DEPTH:
+    if _depth(header) > MAX_DEPTH:  # (a map of scalars is depth 1)
         raise FrameError("bad_frame", f"frame 0 is nested more than {MAX_DEPTH} levels deep", req_id)
     shapes = header.get("arrays", {})
     if not isinstance(shapes, dict):
@@ -104,17 +125,26 @@ def decode_header(frames: list, max_bytes: int | None = None) -> tuple[dict[str,
     arrays: dict[str, np.ndarray] = {}
     for (name, shape), buf in zip(shapes.items(), bufs[1:]):
         shape = _shape(name, shape, req_id)
-        n = int(np.prod(shape, dtype=np.int64)) if shape else 1
+        n = math.prod(shape)  # exact (a Python int), 1 for shape ()
         if len(buf) != 8 * n:
             raise FrameError("bad_frame", f"array {name!r}: {len(buf)} bytes do not fit float64 shape {list(shape)} ({8 * n} bytes)", req_id)
-        a = np.frombuffer(buf, dtype=F64).reshape(shape)
-        a.flags.writeable = False
+        a = np.frombuffer(buf, dtype=F64)
+        if len(shape) != 1:
+            a = a.reshape(shape)
+        if a.flags.writeable:
+            a.flags.writeable = False
         arrays[name] = a
     return header, arrays
 
 
 def _shape(name: str, shape: Any, req_id: int) -> tuple[int, ...]:
-    if not isinstance(shape, list) or len(shape) > MAX_NDIM or not all(type(s) is int and 0 <= s <= 2**40 for s in shape):
+    ok = type(shape) is list and len(shape) <= MAX_NDIM
+    if ok:
+        for s in shape:
+            if type(s) is not int or not 0 <= s <= 2**40:
+                ok = False
+                break
+    if not ok:
         raise FrameError("schema", f"array {name!r}: shape must be a list of at most {MAX_NDIM} whole numbers >= 0, got {shape!r}", req_id)
     return tuple(shape)
 

@@ -19,6 +19,8 @@ The numpy code below is the reference; :mod:`.kernels` offers the same step as c
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import scipy.sparse as sp
 
@@ -55,6 +57,8 @@ class CentralDifferenceSolver(LumpedLinearSolver, SplitStep):
         self._kernel: kernels.CompiledKernel | None = None  # None: the numpy step
         policy = kernels.policy()
         self._kernel_pending = policy == "auto"  # taken up at a step boundary once loaded (in the background)
+        self._kernel_polls = 0
+        self._kernel_t0 = 0.0
         if policy == "numba":
             k = kernels.kernels()
             if k is None:
@@ -80,14 +84,21 @@ class CentralDifferenceSolver(LumpedLinearSolver, SplitStep):
         return "numpy" if self._kernel is None else "numba"
 
     def _poll_kernel(self) -> None:
-        """Policy 'auto', at a step boundary: take up the compiled kernels once they are loaded."""
+        """Policy 'auto', at a step boundary: once this solver has been stepping for
+        :data:`~.kernels.AUTO_AFTER_S` seconds, have the kernels loaded in the background, and
+        take them up at the first step boundary after they are ready (every 64 steps a check)."""
+        self._kernel_polls += 1
+        if self._kernel_polls & 63 != 1:
+            return
         k = kernels.ready()
         if k is not None:
             self._kernel = kernels.CompiledKernel.attach(self, k)
             self._kernel_pending = False
         elif kernels.failed():
             self._kernel_pending = False
-        else:
+        elif self._kernel_polls == 1:
+            self._kernel_t0 = time.perf_counter()
+        elif time.perf_counter() - self._kernel_t0 >= kernels.AUTO_AFTER_S:
             kernels.load_in_background()
 
     def _critical_dt(self) -> float:

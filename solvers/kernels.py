@@ -29,12 +29,14 @@ the state (u, v, a, f) is computed with the same IEEE operations in the same ord
 
 **When it is used** (:func:`policy`, env ``PDFE_KERNELS``): ``numpy`` never; ``numba`` at once
 (numba imported and the kernels loaded at the solver's construction: benchmarks, tests);
-``auto`` (default) when numba is importable, loaded in a background thread started by the first
-step, while the numpy step runs; the solver switches at the next step boundary once the kernels
-are ready and its check passed (both steps are bitwise equal, so where the switch falls changes
-no result). So numba is never imported by ``import pdfe.solvers...`` nor by a solver that never
-steps, its import (~0.2 s) and a first compilation (seconds, then cached on disk by numba) never
-delay a solver's start-up, and a short run simply stays on numpy.
+``auto`` (default) when numba is importable and the run is long: once a solver has been stepping
+for :data:`AUTO_AFTER_S` seconds, the kernels are loaded in a background thread while the numpy
+step goes on, and the solver switches at a step boundary once they are ready and its check
+passed (both steps are bitwise equal, so where the switch falls changes no result). Loading
+costs about a second of CPU and 100 MB of memory (numba and LLVM; a first compilation takes
+seconds more, then numba's disk cache serves it): paid only by runs that have already lasted as
+long, i.e. at most twice the best choice made in hindsight. So numba is never imported by
+``import pdfe.solvers...`` nor by a short run, and never delays a solver's start-up.
 """
 
 from __future__ import annotations
@@ -47,6 +49,9 @@ import threading
 import numpy as np
 
 log = logging.getLogger("pdfe.kernels")
+
+#: policy 'auto': seconds a solver steps with numpy before the kernels are loaded (about their load time)
+AUTO_AFTER_S = 1.0
 
 _KERNELS: dict | None = None
 _FAILED: str | None = None

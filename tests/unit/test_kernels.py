@@ -88,7 +88,8 @@ def test_coupled_runs_with_compiled_solvers_are_bitwise(monkeypatch):
 
 
 def _odd_solver(n: int = 300, drive: bool = True, f_ext: bool = True, half: int = 5) -> CentralDifferenceSolver:
-    """A chain of half-bandwidth ``half``, input and output layers, a drive, external forces."""
+    """A chain of half-bandwidth ``half``, input and output layers, a drive, external forces,
+    weighted strain energy (as plates sharing a band)."""
     rng = np.random.default_rng(3)
     offs = sorted({-half, -1, 0, 1, half})
     k = sp.diags([rng.random(n - abs(o)) for o in offs], offs, format="csr")
@@ -98,6 +99,7 @@ def _odd_solver(n: int = 300, drive: bool = True, f_ext: bool = True, half: int 
         layers={"in": ("input", np.array([n - 2, n - 1])), "out": ("output", np.array([n - 9, n - 8]))},
         drive=Drive(dofs=(1, 2), u=lambda t: 1e-4 * np.sin(50 * t), du=lambda t: 5e-3 * np.cos(50 * t)) if drive else None,
         f_ext=rng.standard_normal(n) * 1e-3 if f_ext else None, u0=rng.random(n) * 1e-3, probes=[n - 10, 5],
+        strain_weights=np.where(np.arange(n) < n // 2, 1.0, 0.5),
     )
 
 
@@ -177,3 +179,23 @@ def test_a_bad_policy_is_refused(monkeypatch):
     monkeypatch.setenv("PDFE_KERNELS", "fortran")
     with pytest.raises(ValueError, match="PDFE_KERNELS='fortran' is not valid"):
         build_pd(load_case("free_vibration"))
+
+
+def test_auto_loads_the_kernels_only_for_a_run_that_has_lasted(monkeypatch):
+    """Policy auto asks for the kernels only once the solver has stepped AUTO_AFTER_S seconds (here
+    never, then at once), so short runs never import numba."""
+    calls = []
+    monkeypatch.setenv("PDFE_KERNELS", "auto")
+    monkeypatch.setattr(kernels, "load_in_background", lambda: calls.append(1))
+    monkeypatch.setattr(kernels, "_KERNELS", None)
+    monkeypatch.setattr(kernels, "AUTO_AFTER_S", float("inf"))
+    s = build_pd(load_case("free_vibration"))
+    for _ in range(300):
+        s.step()
+        s.commit()
+    assert calls == [] and s.kernel == "numpy"
+    monkeypatch.setattr(kernels, "AUTO_AFTER_S", 0.0)
+    for _ in range(130):
+        s.step()
+        s.commit()
+    assert calls and s.kernel == "numpy"  # asked for; not loaded here
