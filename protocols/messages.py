@@ -38,7 +38,9 @@ def _f(description: str, **kw):
 
 
 class _Msg(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
+    # defer_build: a model's validator is built on its first use, not at import (a solver process
+    # uses a third of them; ~10 ms of its start-up, bench/startup.py)
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, defer_build=True)
 
 
 # -- requests ---------------------------------------------------------------------------------
