@@ -411,3 +411,69 @@ def test_a_forced_link_that_cannot_be_had_is_refused_before_anything_runs(tmp_pa
         p.wait(GUARD_S)
     with pytest.raises(ValueError, match="peer_link 'udp' is not valid"):
         run(case, "schwarz", peer_link="udp")
+
+
+def test_sigterm_ends_a_solver_waiting_for_its_shared_memory_peer_and_removes_its_segment(tmp_path):
+    """peer_bind over shm, peer_setup with the longest timeout, run with no peer ever attaching:
+    the solver waits, SIGTERM ends it (143) and its segment name is gone."""
+    import signal as sig
+
+    before = _segments()
+    p, ep = _serve(tmp_path)
+    s = zmq.Context.instance().socket(zmq.DEALER)
+    s.setsockopt(zmq.LINGER, 0)
+    s.connect(ep)
+    try:
+        h = _ask(s, encode(m.HelloRequest(id=1, protocol_version=2, client="test")))
+        tok, n_in = h["session"], len(h["info"]["layers"]["gamma1"]["nodes"])
+        h = _ask(s, encode(m.PeerBindRequest(id=2, session=tok, local=True, peer_public_key="", shm_capacity=64)))
+        name = ENDPOINT_RE.match(h["endpoint"]).group(1)
+        assert name in _segments()
+        h = _ask(s, encode(m.PeerSetupRequest(id=3, session=tok, send_layer="to_fe", recv_layer="gamma1", peer_shape=[2, 1], peer_probes=0,
+                                              peer_timeout_s=600.0), {"weights": np.zeros((n_in, 2))}))
+        assert h["ok"], h
+        s.send_multipart(encode(m.RunRequest(id=4, session=tok, step=1, n_steps=10)))
+        assert not s.poll(300)  # waiting for a peer that never attaches
+        p.send_signal(sig.SIGTERM)
+        assert p.wait(GUARD_S) == 143
+    finally:
+        s.close(0)
+        if p.poll() is None:
+            p.kill()
+            p.wait(GUARD_S)
+    assert _segments() == before
+
+
+def test_sigterm_ends_a_solver_blocked_on_a_silent_attached_peer(tmp_path):
+    """FE attached to PD's segment runs alone: it blocks for PD's frame, SIGTERM ends it (143)."""
+    import signal as sig
+
+    pp, pep = _serve(tmp_path, "pd")
+    fp, fep = _serve(tmp_path, "fe")
+    socks = []
+    try:
+        for ep in (pep, fep):
+            s = zmq.Context.instance().socket(zmq.DEALER)
+            s.setsockopt(zmq.LINGER, 0)
+            s.connect(ep)
+            socks.append(s)
+        hp = _ask(socks[0], encode(m.HelloRequest(id=1, protocol_version=2, client="test")))
+        hf = _ask(socks[1], encode(m.HelloRequest(id=1, protocol_version=2, client="test")))
+        h = _ask(socks[0], encode(m.PeerBindRequest(id=2, session=hp["session"], local=True, peer_public_key="", shm_capacity=64)))
+        h = _ask(socks[1], encode(m.PeerConnectRequest(id=2, session=hf["session"], endpoint=h["endpoint"], public_key="")))
+        assert h["ok"], h
+        n_in = len(hf["info"]["layers"]["gamma2"]["nodes"])
+        n_peer = len(hp["info"]["layers"]["to_fe"]["nodes"])
+        h = _ask(socks[1], encode(m.PeerSetupRequest(id=3, session=hf["session"], send_layer="to_pd", recv_layer="gamma2", peer_shape=[n_peer, 1],
+                                                     peer_probes=hp["info"]["n_probes"], peer_timeout_s=600.0), {"weights": np.zeros((n_in, n_peer))}))
+        assert h["ok"], h
+        socks[1].send_multipart(encode(m.RunRequest(id=4, session=hf["session"], step=1, n_steps=10)))
+        assert not socks[1].poll(300)  # blocked on PD's first frame
+        fp.send_signal(sig.SIGTERM)
+        assert fp.wait(GUARD_S) == 143
+    finally:
+        for s in socks:
+            s.close(0)
+        for p in (pp, fp):
+            p.terminate()
+            p.wait(GUARD_S)
