@@ -170,7 +170,7 @@ class PeerLinkBase:
         finally:
             self.wait += time.perf_counter() - t0
         n_in = self.shape_in[0] * self.shape_in[1]
-        if got.size != self._n_frame_in or got[0] != step or not np.all(np.isfinite(got)):
+        if got.size != self._n_frame_in or got[0] != step or not np.isfinite(got).all():
             raise PeerFailure(
                 "peer_error",
                 f"peer frame for step {got[0] if got.size else '?'} with {got.size} numbers; expected step {step} "

@@ -278,6 +278,8 @@ class ShmPeerLink(PeerLinkBase):
         self._slot_w = _slot_words(self.capacity)
         self._out_slots = [vals[self._slot0(self._out, j) + _SLOT_HDR_WORDS:][: self.capacity] for j in range(self.nslots)]
         self._in_slots = [vals[self._slot0(self._in, j) + _SLOT_HDR_WORDS:][: self.capacity] for j in range(self.nslots)]
+        self._out_s0 = [self._slot0(self._out, j) for j in range(self.nslots)]  # word offsets of the slots' headers
+        self._in_s0 = [self._slot0(self._in, j) for j in range(self.nslots)]
         self._inbuf = np.empty(1 + self.capacity)
         self._sent = 0  # frames written / read on this side's channels
         self._got = 0
@@ -431,7 +433,7 @@ class ShmPeerLink(PeerLinkBase):
             self._await_ack(k, step)
             self._acq()
         j = (k - 1) % self.nslots
-        s0 = self._slot0(self._out, j)
+        s0 = self._out_s0[j]
         w[s0 + 1] = int(frame[0])
         w[s0 + 2] = n
         self._out_slots[j][:n] = frame[1:]
@@ -454,7 +456,7 @@ class ShmPeerLink(PeerLinkBase):
         w = self._w
         k = self._got + 1
         j = (k - 1) % self.nslots
-        s0 = self._slot0(self._in, j)
+        s0 = self._in_s0[j]
         if w[s0] != k:
             self._wait_for(s0, k, step)
         else:
