@@ -204,7 +204,7 @@ class _Segment:
     def __init__(self, name: str, create: bool, size: int = 0):
         self.name = name
         self.path = os.path.join(_SHM_DIR, name)
-        flags = os.O_RDWR | os.O_NOFOLLOW | os.O_CLOEXEC | ((os.O_CREAT | os.O_EXCL) if create else 0)
+        flags = os.O_RDWR | os.O_NOFOLLOW | os.O_CLOEXEC | os.O_NONBLOCK | ((os.O_CREAT | os.O_EXCL) if create else 0)
         fd = os.open(self.path, flags, 0o600)
         try:
             st = os.fstat(fd)
@@ -217,6 +217,10 @@ class _Segment:
             if size < 8 * _HDR_WORDS:
                 raise PeerFailure("peer_error", f"shared memory {name!r} is too small ({size} B) for a pdfe link")
             self.mm = mmap.mmap(fd, size)
+        except BaseException:
+            if create:  # our own name, just made: leave nothing behind
+                self.unlink()
+            raise
         finally:
             os.close(fd)
         self.size = size

@@ -83,6 +83,37 @@ def _segments() -> set[str]:
     return {n for n in os.listdir("/dev/shm") if n.startswith("pdfe-")}
 
 
+def _created_by(pid: int) -> set[str]:
+    """The pdfe link segments whose header names ``pid`` as their creator (other runs on this host may have their own)."""
+    out = set()
+    for n in _segments():
+        try:
+            with open(f"/dev/shm/{n}", "rb") as fh:
+                head = np.frombuffer(fh.read(48), dtype="<i8")
+        except OSError:
+            continue
+        if head.size == 6 and head[0] == int.from_bytes(b"PDFESHM2", "little") and head[4] == pid:
+            out.add(n)
+    return out
+
+
+def _leaked() -> set[str]:
+    """Segments whose creator process is gone: what a crash or a missed unlink would leave behind."""
+    out = set()
+    for n in _segments():
+        try:
+            with open(f"/dev/shm/{n}", "rb") as fh:
+                head = np.frombuffer(fh.read(48), dtype="<i8")
+        except OSError:
+            continue
+        if head.size == 6 and head[0] == int.from_bytes(b"PDFESHM2", "little"):
+            try:
+                os.kill(int(head[4]), 0)
+            except ProcessLookupError:
+                out.add(n)
+    return out
+
+
 @pytest.mark.parametrize("fence", FENCES)
 def test_frames_arrive_bitwise_with_their_rows(fence):
     link = _created(fence=fence)
@@ -350,7 +381,6 @@ def test_peer_shm_is_offered_and_its_requests_are_validated_before_anything_is_m
     s = zmq.Context.instance().socket(zmq.DEALER)
     s.setsockopt(zmq.LINGER, 0)
     s.connect(ep)
-    before = _segments()
     decoy = Path("/dev/shm") / ("pdfe-" + os.urandom(8).hex())
     try:
         h = _ask(s, encode(m.HelloRequest(id=1, protocol_version=2, client="test")))
@@ -362,7 +392,7 @@ def test_peer_shm_is_offered_and_its_requests_are_validated_before_anything_is_m
                               (6, {"local": True, "shm_capacity": "64"})):
             h = _ask(s, [msgpack.packb({**bind, "id": req_id, **extra})])
             assert h["ok"] is False and h["code"] == "schema" and h["id"] == req_id, h
-        assert _segments() == before  # nothing made by a refused request
+        assert _created_by(p.pid) == set()  # nothing made by a refused request
         decoy.write_bytes(b"\0" * 4096)
         decoy.chmod(0o600)
         conn = {"op": "peer_connect", "session": tok, "public_key": ""}
@@ -376,7 +406,7 @@ def test_peer_shm_is_offered_and_its_requests_are_validated_before_anything_is_m
         h = _ask(s, encode(m.PeerBindRequest(id=12, session=tok, local=True, peer_public_key="", shm_capacity=64)))
         assert h["ok"] and ENDPOINT_RE.match(h["endpoint"]) and h["public_key"] == "", h
         made = ENDPOINT_RE.match(h["endpoint"]).group(1)
-        assert _segments() == before | {made, decoy.name}
+        assert _created_by(p.pid) == {made} and decoy.name in _segments()
         h = _ask(s, encode(m.PeerBindRequest(id=13, session=tok, local=True, peer_public_key="", shm_capacity=64)))
         assert h["code"] == "call_order"
     finally:
@@ -384,18 +414,17 @@ def test_peer_shm_is_offered_and_its_requests_are_validated_before_anything_is_m
         p.terminate()
         p.wait(GUARD_S)
         decoy.unlink(missing_ok=True)
-    assert _segments() == before  # the solver removed its own segment on the way out
+    assert made not in _segments()  # the solver removed its own segment on the way out
 
 
 def test_coupled_run_over_shared_memory_equals_ipc_tcp_and_in_process_bit_for_bit():
     case = load_case("free_vibration", ["time.t_end=1.5e-3", "time.snapshot_times=[7.5e-4, 1.5e-3]", "metrics.tip_windows=[]"])
-    before = _segments()
     r = {link: run(case, "schwarz", peer_link=link) for link in ("auto", "ipc", "tcp")}
     r["in"] = run(case, "schwarz", transport="inproc")
     assert [r[k].metrics["peer_link"] for k in ("auto", "ipc", "tcp", "in")] == ["shm", "ipc", "tcp", "inproc"]
     for key in ("tip_u", "snap_fe", "snap_pd", "energy", "energy_kinetic", "energy_strain"):
         assert r["auto"][key].tobytes() == r["in"][key].tobytes() == r["ipc"][key].tobytes() == r["tcp"][key].tobytes(), key
-    assert _segments() == before
+    assert not _leaked()  # the solvers are gone and left no segment
 
 
 def test_a_forced_link_that_cannot_be_had_is_refused_before_anything_runs(tmp_path):
@@ -418,11 +447,11 @@ def test_sigterm_ends_a_solver_waiting_for_its_shared_memory_peer_and_removes_it
     the solver waits, SIGTERM ends it (143) and its segment name is gone."""
     import signal as sig
 
-    before = _segments()
     p, ep = _serve(tmp_path)
     s = zmq.Context.instance().socket(zmq.DEALER)
     s.setsockopt(zmq.LINGER, 0)
     s.connect(ep)
+    name = None
     try:
         h = _ask(s, encode(m.HelloRequest(id=1, protocol_version=2, client="test")))
         tok, n_in = h["session"], len(h["info"]["layers"]["gamma1"]["nodes"])
@@ -441,7 +470,7 @@ def test_sigterm_ends_a_solver_waiting_for_its_shared_memory_peer_and_removes_it
         if p.poll() is None:
             p.kill()
             p.wait(GUARD_S)
-    assert _segments() == before
+    assert name is not None and name not in _segments()
 
 
 def test_sigterm_ends_a_solver_blocked_on_a_silent_attached_peer(tmp_path):
