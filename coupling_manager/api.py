@@ -222,14 +222,14 @@ def _run_schwarz(case: Case, fe, pd, transport: str, mode: str, keys, quiet: boo
         if cp is not None:
             coupling.resume_from(cp)
         return coupling.loop(quiet, control, out)
+    t_setup = time.perf_counter()  # launch, handshake and peer set-up: everything before the loop
     with solver_processes(case, fe, pd, keys, pin, kinds) as (fe_ep, pd_ep, launched):
-        t_setup = time.perf_counter()
         coupling = Schwarz(fe_ep, pd_ep, case, mode=mode, log=log, local=len(launched) == 2, peer_timeout_s=peer_timeout_s,
                            peer_link=peer_link)
         if cp is not None:
             coupling.resume_from(cp)
         outcome = coupling.loop(quiet, control, out)
-        outcome.extra["setup_seconds"] = time.perf_counter() - t_setup
+        outcome.extra["setup_seconds"] = time.perf_counter() - t_setup - outcome.extra["loop_seconds"]
         if coupling.failed is not None:  # the other solver may be mid-run, waiting for its dead peer: stop both now
             launched.failed.update(la.name for la in launched)
         return outcome
