@@ -161,6 +161,10 @@ class PlateCase(_Strict):
                     raise ValueError(f"{sec}.dx = {dx} m must divide geometry.{axis} = {length} m into at least 2 whole cells")
         if round(self.fe.dx / self.pd.dx) < 1 or abs(self.fe.dx / self.pd.dx - round(self.fe.dx / self.pd.dx)) > 1e-6:
             raise ValueError(f"fe.dx = {self.fe.dx} m must be a whole multiple of pd.dx = {self.pd.dx} m (matching or non-matching grids)")
+        reach = (self.pd.horizon_factor + 0.5) * self.pd.dx
+        if g.periodic_y and g.Ly < 2 * reach:
+            raise ValueError(f"geometry.Ly = {g.Ly} m with geometry.periodic_y: the period must be at least 2 (delta + dx/2) = "
+                             f"{2 * reach:.6g} m, else a node's horizon reaches its own periodic images (bonds would be lost)")
         if self.time.dt > self.time.t_end:
             raise ValueError(f"time.dt = {self.time.dt} s is larger than time.t_end = {self.time.t_end} s")
         pd_nodes = (g.Lx / self.pd.dx + 4) * (g.Ly / self.pd.dx + 1)

@@ -136,6 +136,9 @@ def find_bonds(
                 box[d] = 2.0 * (xs[:, d].max() + reach) + dx
             else:
                 box[d] = per[d] = float(period[d])
+                if box[d] < 2.0 * reach:  # minimum image: a bond to a second image of the same node would be lost
+                    raise ValueError(f"period {box[d]:.6g} m in direction {d} is below 2 (delta + dx/2) = {2.0 * reach:.6g} m: "
+                                     f"the horizon would reach its own periodic images")
                 if xs[:, d].max() >= box[d] - 1e-9 * dx:
                     raise ValueError(f"nodes span {xs[:, d].max():.6g} m in direction {d}, not below the period {box[d]:.6g} m")
         xs = np.mod(xs, box)  # boxsize wants coordinates in [0, box)

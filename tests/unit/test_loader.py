@@ -58,3 +58,26 @@ def test_unreadable_files_are_reported_with_their_name(tmp_path):
         load_case(broken)
     with pytest.raises(CaseError, match="built-in case"):
         load_case(tmp_path / "missing.toml")
+
+
+@pytest.mark.parametrize("case,override,words", [
+    ("plate_wave", "geometry.Ly=0.005", ["geometry.Ly", "0.005", "periodic_y", "0.00703"]),
+    ("plate_wave", "fe.dx=3e-3", ["fe.dx", "0.003", "whole"]),
+    ("plate_point_source", "coupling.x_interface=0.3", ["coupling.x_interface", "0.3", "inside the plate"]),
+])
+def test_bad_plate_values_name_the_field_the_value_and_what_is_allowed(case, override, words):
+    with pytest.raises(CaseError) as err:
+        load_case(case, [override])
+    for w in words:
+        assert w in str(err.value), (w, str(err.value))
+
+
+def test_a_period_below_twice_the_reach_is_refused_by_the_bond_builder():
+    import numpy as np
+
+    from pdfe.solvers.pd_plate import find_bonds
+
+    x = np.array([[i * 1e-3, j * 1e-3] for i in range(10) for j in range(5)])
+    with pytest.raises(ValueError, match="periodic images"):
+        find_bonds(x, 1e-3, 3.015e-3, period=(None, 5e-3))
+    assert len(find_bonds(x, 1e-3, 3.015e-3, period=(None, None)).i) > 0
