@@ -197,6 +197,8 @@ class CentralDifferenceSolver(LumpedLinearSolver, SplitStep):
         """
         if layer in self._force_next:
             return self._early_force(layer)
+        if self._kernel is not None:
+            return self._kernel.early(layer)
         rows = self._layer_dofs[layer]
         dt = self.dt
         hdt = 0.5 * dt

@@ -197,8 +197,25 @@ def _build() -> dict:
             p = presc_idx[j]
             t_v[p] = (t_u[p] - c_u[p]) / dt
 
+    @jit
+    def early(rows, f, r_ptr, r_idx, r_dat, presc_vals, in_off, f_ext, has_ext, nim, t_v, t_u, hdt, dt, out):
+        """u_{n+2} (m) of an output layer's dofs ``rows`` from f = K_A u_{n+1} there, the K_B rows of
+        the layer (CSR, columns index the input values presc_vals[in_off:]) and the trial v, u:
+        the arithmetic of CentralDifferenceSolver.early_output, row by row in the same order."""
+        for r in range(U(rows.size)):
+            i = rows[r]
+            s = f[i]
+            for jj in range(r_ptr[r], r_ptr[r + U(1)]):
+                s += r_dat[jj] * presc_vals[in_off + r_idx[jj]]
+            if has_ext:
+                s = s - f_ext[i]
+            a = s * nim[i]
+            v = t_v[i] + a * hdt
+            vh = a * hdt + v
+            out[r] = vh * dt + t_u[i]
+
     out = {"predict": predict, "interior": interior, "inputs": inputs, "interior_inputs": interior_inputs,
-           "finish": finish, "csr_rows": csr_rows}
+           "finish": finish, "csr_rows": csr_rows, "early": early}
     _warm_up(out)
     return out
 
@@ -219,6 +236,7 @@ def _warm_up(k: dict) -> None:
     k["inputs"](x[3], x[5], ptr[:3], idx[:2] % 2, dat[:2], rows[:2], in_idx, presc, 1, np.zeros(2))
     for has_ext in (False, True):
         k["finish"](x[0], x[3], x[4], x[6], x[5], x[7], x[1], has_ext, 0.5, 1.0, rows[:1])
+        k["early"](rows[:2], x[5], ptr[:3], idx[:2] % 2, dat[:2], presc, 1, x[1], has_ext, x[7], x[4], x[3], 0.5, 1.0, np.zeros(2))
 
 
 def band_of(k) -> tuple[np.ndarray, int]:
@@ -257,6 +275,12 @@ class CompiledKernel:
         self._no_ext = np.zeros(1)
         self.dt = float(solver.dt)
         self.hdt = 0.5 * self.dt
+        #: per displacement output layer: (its dofs, K_B rows as CSR arrays, output buffer) for early_output
+        self.early_layers = {}
+        for ln, kbr in solver._k_b_rows.items():
+            rows = np.ascontiguousarray(solver._layer_dofs[ln], dtype=u64)
+            self.early_layers[ln] = (rows, kbr.indptr.astype(u64), kbr.indices.astype(u64), np.ascontiguousarray(kbr.data),
+                                     np.empty(rows.size))
 
     @classmethod
     def attach(cls, solver, k: dict) -> CompiledKernel | None:
@@ -306,6 +330,16 @@ class CompiledKernel:
         """:meth:`interior` and :meth:`inputs` in one compiled call."""
         s = self.s
         self.k["interior_inputs"](*self.ka, self.band, self.b, s._tr.u, s._f, *self.kb, self.in_idx, s._presc_vals, self.in_off, self.xin)
+
+    def early(self, layer: str) -> np.ndarray:
+        """u_{n+2} (m, a new ``[n_layer, dim]`` array) of a displacement output layer, bitwise
+        CentralDifferenceSolver.early_output's numpy arithmetic (call after set_interface)."""
+        s = self.s
+        rows, ptr, idx, dat, buf = self.early_layers[layer]
+        tr, f_ext = s._tr, s.f_ext
+        self.k["early"](rows, s._f, ptr, idx, dat, s._presc_vals, self.in_off, self._no_ext if f_ext is None else f_ext,
+                        f_ext is not None, s._neg_inv_m, tr.v, tr.u, self.hdt, self.dt, buf)
+        return buf.reshape(-1, s.dim).copy()
 
     def finish(self) -> None:
         """f -= f_ext, a_{n+1} (m/s^2), v_{n+1} (m/s), prescribed velocities (u_{n+1} - u_n) / dt."""

@@ -232,6 +232,7 @@ class LumpedLinearSolver(Solver, Checkpointing):
                 raise ValueError(f"{name}: force input layers take the whole external force of their dofs: f_ext and load must be 0 there")
         self._w_strain = None if strain_weights is None else np.ascontiguousarray(strain_weights, dtype=float).reshape(n)
         self._m_kin = self.mass if kinetic_mass is None else np.ascontiguousarray(kinetic_mass, dtype=float)
+        self._vv = np.empty_like(self._m_kin)  # v * v for the kinetic energy, without a temporary per commit
         if self._m_kin.shape != self.mass.shape:
             raise ValueError(f"{name}: kinetic_mass has shape {list(self._m_kin.shape)}, expected [{n}]")
         self.dt_critical = self._critical_dt() if dt_critical is None else float(dt_critical)
@@ -468,7 +469,7 @@ class LumpedLinearSolver(Solver, Checkpointing):
 
     def _record(self) -> None:
         c = self._c
-        kin = 0.5 * float(np.dot(self._m_kin, c.v * c.v))
+        kin = 0.5 * float(np.dot(self._m_kin, np.multiply(c.v, c.v, out=self._vv)))
         self.history.append(self.step_index, self.t, c.u[self.probes], kin, c.strain)
 
     def fields(self) -> dict[str, np.ndarray]:

@@ -96,7 +96,7 @@ def _odd_solver(n: int = 300, drive: bool = True, f_ext: bool = True, half: int 
     k = k + k.T + sp.identity(n) * 40
     return CentralDifferenceSolver(
         kind="pd", name="odd", x=np.arange(n) * 1.0, mass=1.0 + rng.random(n), stiffness=k, dt=1e-3, fixed=[0],
-        layers={"in": ("input", np.array([n - 2, n - 1])), "out": ("output", np.array([n - 9, n - 8]))},
+        layers={"in": ("input", np.array([n - 2, n - 1])), "out": ("output", np.array([n - 9, n - 7]))},
         drive=Drive(dofs=(1, 2), u=lambda t: 1e-4 * np.sin(50 * t), du=lambda t: 5e-3 * np.cos(50 * t)) if drive else None,
         f_ext=rng.standard_normal(n) * 1e-3 if f_ext else None, u0=rng.random(n) * 1e-3, probes=[n - 10, 5],
         strain_weights=np.where(np.arange(n) < n // 2, 1.0, 0.5),
@@ -109,16 +109,22 @@ def test_other_bandwidths_drives_and_external_forces_are_bitwise(monkeypatch, ha
     assert kernels.band_of(b._k_a)[1] == (-1 if half == 5 else half)
     for s in range(1, 300):
         vals = np.array([[np.sin(0.1 * s)], [np.cos(0.1 * s)]]) * 1e-3
+        early = []
         for x in (a, b):
             if s % 3:  # the split phases and the whole step, both
                 x.predict()
                 x.interior()
                 x.set_interface("in", vals)
+                early.append(x.early_output("out"))  # K_B rows reach the input layer when half = 5
                 x.correct()
             else:
                 x.set_interface("in", vals)
                 x.step()
             x.commit()
+        if early:  # the compiled early output is the numpy one, and what the next predict gives
+            assert _bits(early[0]) == _bits(early[1])
+            b.predict()  # predict() only recomputes the trial state from the committed one
+            assert _bits(early[1]) == _bits(b.trial_values("out"))
     _same(a, b)
 
 
