@@ -22,6 +22,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from pdfe.protocols.lifecycle import CallOrderError, Checkpointing, LayerInfo, Solver, SolverInfo, SubdomainInfo
+from pdfe.solvers.reductions import dot
 
 COMPONENT_NAMES = ("ux", "uy", "uz")
 
@@ -355,8 +356,8 @@ class LumpedLinearSolver(Solver, Checkpointing):
         """u.K u / 2 (J), or sum_i w_i u_i (K u)_i / 2 with ``strain_weights`` (the nodes this
         solver owns, when it shares a band with another solver)."""
         if self._w_strain is None:
-            return 0.5 * float(np.dot(u, ku))
-        return 0.5 * float(np.dot(u * self._w_strain, ku))
+            return 0.5 * dot(u, ku)
+        return 0.5 * dot(u * self._w_strain, ku)
 
     def _load_at(self, t: float) -> None:
         """Set the external force (N) to its value at ``t`` (s) when it depends on time."""
@@ -469,7 +470,7 @@ class LumpedLinearSolver(Solver, Checkpointing):
 
     def _record(self) -> None:
         c = self._c
-        kin = 0.5 * float(np.dot(self._m_kin, np.multiply(c.v, c.v, out=self._vv)))
+        kin = 0.5 * dot(self._m_kin, np.multiply(c.v, c.v, out=self._vv))
         self.history.append(self.step_index, self.t, c.u[self.probes], kin, c.strain)
 
     def fields(self) -> dict[str, np.ndarray]:
@@ -481,7 +482,7 @@ class LumpedLinearSolver(Solver, Checkpointing):
 
     def energies(self) -> dict[str, float]:
         c = self._c
-        kin = 0.5 * float(np.dot(self._m_kin, c.v * c.v))
+        kin = 0.5 * dot(self._m_kin, c.v * c.v)
         return {"kinetic": kin, "strain": c.strain, "total": kin + c.strain}
 
     @property

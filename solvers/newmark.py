@@ -18,6 +18,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from pdfe.solvers.lumped import LumpedLinearSolver
+from pdfe.solvers.reductions import dot
 
 
 class NewmarkSolver(LumpedLinearSolver):
@@ -56,5 +57,5 @@ class NewmarkSolver(LumpedLinearSolver):
         tr.a[self.fixed] = 0.0
         np.add(c.v, 0.5 * dt * (c.a + tr.a), out=tr.v)
         ku = self.stiffness @ tr.u
-        tr.strain = 0.5 * float(tr.u @ ku)
+        tr.strain = 0.5 * dot(tr.u, ku)
         self._trial = True
