@@ -12,6 +12,7 @@ import multiprocessing as mp
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -44,6 +45,13 @@ def main() -> int:
             passed += ok
             last = out.stdout.strip().splitlines()[-1] if out.stdout.strip() else out.stderr[-200:]
             print(f"run {i + 1:2d}: {'pass' if ok else 'FAIL'} in {walls[-1]:.0f} s  ({last})", flush=True)
+            if not ok:  # what failed and why, kept for diagnosis
+                log = Path(tempfile.gettempdir()) / f"failures_under_load-run{i + 1}.log"
+                log.write_text(out.stdout + "\n--- stderr ---\n" + out.stderr)
+                for line in out.stdout.splitlines():
+                    if line.startswith(("FAILED", "ERROR")):
+                        print("   ", line[:300], flush=True)
+                print(f"    full output: {log}", flush=True)
     finally:
         for h in hogs:
             h.terminate()

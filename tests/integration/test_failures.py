@@ -94,10 +94,17 @@ def test_a_failing_frozen_or_hung_solver_is_named(tmp_path, faulty, action, mode
 @pytest.mark.parametrize("who", ["fe", "pd"])
 def test_a_killed_solver_is_named_over_each_local_peer_link(tmp_path, faulty, link, who):
     """Over shared memory the survivor learns of the death from its closed wake-up socket
-    (peer_gone), over ipc from its peer timeout; either way the dead solver is named."""
+    (peer_gone), over ipc from its peer timeout; either way the dead solver is named.
+
+    What is kept is the dead solver's record as far as its frames reached the survivor (each
+    carries its last committed row): a frame in shared memory is there once written, so the
+    record ends at 4999 or 4998; over ipc its last two frames may still sit in the dead
+    process's ZeroMQ queue when it is killed (seen under load), and the survivor, which needed
+    frame 4999 to send the frame the dead solver used at step 5000, holds rows to 4997 at least."""
     faulty(f"{who}:die@5000")
     msg, m, _ = _failed_run(tmp_path, who, "die", 5000, peer_link=link)
-    assert m["peer_link"] == link and m["last_committed_step"] in (4999, 4998)
+    kept = (4999, 4998) if link == "shm" else (4999, 4998, 4997)
+    assert m["peer_link"] == link and m["last_committed_step"] in kept
     assert f"solver '{who}' at time step {m['last_committed_step'] + 1}, iteration 1 during 'run'" in msg and "killed by SIGKILL" in msg
 
 
