@@ -9,12 +9,11 @@ sends them to the solvers at set-up (``peer_setup``).
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 
 from pdfe.coupling_manager.mapping import MappingError, tensor_interpolation
-from pdfe.protocols.lifecycle import PROTOCOL_VERSION, SolverInfo
+from pdfe.protocols.lifecycle import SolverInfo
 from pdfe.solvers.plate_partition import plate_layout
 
 
@@ -43,21 +42,6 @@ def expected_layers(case) -> dict[tuple[str, str], np.ndarray]:
         ("PD", "input"): _columns(lay.pd_x_start, xi, dxp, g.Ly, per),
         ("PD", "output"): _columns(xi + dxf, lay.fe_x_end, dxp, g.Ly, per, step=dxf),
     }
-
-
-def check_plate_solver(case, who: str, info: SolverInfo, dt: float, refuse_cls) -> None:
-    """Refuse a solver whose protocol, dim, dt or step differ from what the plate case implies."""
-    def refuse(field: str, got, want) -> None:
-        raise refuse_cls(f"{who} solver {info.name!r}: {field} is {got}, but the case implies {want}")
-
-    if info.protocol_version != PROTOCOL_VERSION:
-        refuse("protocol_version", info.protocol_version, PROTOCOL_VERSION)
-    if info.dim != 2:
-        refuse("dim", info.dim, "2 (a plate case: nodes [n, 2], components ux, uy)")
-    if not math.isclose(info.dt, dt, rel_tol=1e-12):
-        refuse("dt", f"{info.dt:.9g} s", f"{dt:.9g} s")
-    if info.step_index != 0:
-        refuse("step_index", info.step_index, "0: it has run before; start a fresh solver")
 
 
 def graded_layers(case) -> np.ndarray:

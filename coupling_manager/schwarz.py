@@ -61,17 +61,23 @@ def _single_layer(info: SolverInfo, role: str) -> str:
     return names[0]
 
 
+#: what a case's dim implies for a solver's nodes, as the refusal says it
+_DIM_MEANS = {1: "1 (the bar cases are one-dimensional)", 2: "2 (a plate case: nodes [n, 2], components ux, uy)"}
+
+
 def _check_agreement(case: Case, who: str, info: SolverInfo, dt: float) -> None:
-    """Refuse a solver whose protocol, dimension, dt, step or configuration differ from what the case implies."""
+    """Refuse a solver whose protocol, dimension, dt, step or configuration differ from what the case (bar or plate) implies."""
     def refuse(field: str, got, want) -> None:
         raise CouplingError(f"{who} solver {info.name!r}: {field} is {got}, but the case implies {want}")
 
+    dim = getattr(case, "dim", 1)
     if info.protocol_version != PROTOCOL_VERSION:
         refuse("protocol_version", info.protocol_version, PROTOCOL_VERSION)
-    if info.dim != 1:
-        refuse("dim", info.dim, "1 (the bar cases are one-dimensional)")
+    if info.dim != dim:
+        refuse("dim", info.dim, _DIM_MEANS[dim])
     if not math.isclose(info.dt, dt, rel_tol=1e-12):
-        refuse("dt", f"{info.dt:.9g} s", f"{dt:.9g} s" + (" (= schwarz.fe_substeps x time.dt)" if who == "FE" and case.schwarz.fe_substeps > 1 else ""))
+        sub = getattr(case.schwarz, "fe_substeps", 1)
+        refuse("dt", f"{info.dt:.9g} s", f"{dt:.9g} s" + (" (= schwarz.fe_substeps x time.dt)" if who == "FE" and sub > 1 else ""))
     if info.step_index != 0:
         refuse("step_index", info.step_index, "0: it has run before; start a fresh solver")
 
@@ -144,11 +150,11 @@ def couple(case: Case, fe: SolverInfo, pd: SolverInfo) -> Interface:
 
 def _couple_plate(case, fe: SolverInfo, pd: SolverInfo) -> Interface:
     """:func:`couple` for a plate case (``coupling_manager.plate_coupling``)."""
-    from pdfe.coupling_manager.plate_coupling import check_plate_layer, check_plate_solver, plate_maps
+    from pdfe.coupling_manager.plate_coupling import check_plate_layer, plate_maps
     from pdfe.solvers.plate_partition import plate_layout
 
-    check_plate_solver(case, "FE", fe, case.time.dt, CouplingError)
-    check_plate_solver(case, "PD", pd, case.time.dt, CouplingError)
+    _check_agreement(case, "FE", fe, case.time.dt)
+    _check_agreement(case, "PD", pd, case.time.dt)
     names = {}
     for who, info in (("FE", fe), ("PD", pd)):
         for role in ("input", "output"):

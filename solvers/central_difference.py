@@ -41,7 +41,6 @@ class CentralDifferenceSolver(LumpedLinearSolver, SplitStep):
     def __init__(self, **kw):
         super().__init__(**kw)
         check_time_step(self.dt, self.dt_critical, f"{self.kind} solver {self.name!r}")
-        self._drive_idx = np.asarray(self.drive.dofs if self.drive is not None else (), dtype=np.int64)
         # rows of K_B for each output layer: its next displacements can be computed from them
         # alone as soon as the input data has arrived (see early_output)
         self._k_b_rows = {}
@@ -123,14 +122,11 @@ class CentralDifferenceSolver(LumpedLinearSolver, SplitStep):
         """Trial displacements at t_{n+1} of all non-input dofs (m) from the committed state."""
         if self._kernel_pending:
             self._poll_kernel()
-        c, tr, dt = self._c, self._tr, self.dt
+        tr, dt = self._tr, self.dt
         if self._kernel is not None:
             self._kernel.predict()
         else:
-            np.multiply(c.a, 0.5 * dt, out=tr.v)
-            tr.v += c.v
-            np.multiply(tr.v, dt, out=tr.u)
-            tr.u += c.u
+            self._half_step()
         if self.load is not None:
             self._load_at(self.t + dt)
         if self.drive is not None:
@@ -148,7 +144,7 @@ class CentralDifferenceSolver(LumpedLinearSolver, SplitStep):
 
     def correct(self) -> None:
         """Apply the input-layer data, finish a_{n+1}, v_{n+1}; the trial step is complete."""
-        c, tr, dt = self._c, self._tr, self.dt
+        tr = self._tr
         if self._phase != 2:
             raise CallOrderError(f"{self.name}: correct() needs predict() and interior() first")
         if self._kernel is not None:
@@ -158,13 +154,7 @@ class CentralDifferenceSolver(LumpedLinearSolver, SplitStep):
         if self._in_idx.size:
             tr.u[self._in_idx] = self._presc_vals[self._in_off :]
         self._accel(tr, interior_done=True)
-        np.multiply(tr.a, 0.5 * dt, out=self._tmp)
-        tr.v += self._tmp
-        if self._presc_idx.size:
-            p = self._presc_idx
-            tr.v[p] = (tr.u[p] - c.u[p]) / dt
-            if self.drive is not None:
-                tr.v[self._drive_idx] = self.drive.du(self.t + dt)
+        self._finish_velocity()
         self._phase = 0
         self._trial = True
 

@@ -38,7 +38,6 @@ class ExplicitForceSolver(LumpedLinearSolver):
         self._f_int = None
         super().__init__(**kw)
         check_time_step(self.dt, self.dt_critical, f"{self.kind} solver {self.name!r}")
-        self._drive_idx = np.asarray(self.drive.dofs if self.drive is not None else (), dtype=np.int64)
 
     def _critical_dt(self) -> float:
         """2 / omega_max (s) of the law's tangent at rest (the given K) on the free dofs."""
@@ -61,11 +60,8 @@ class ExplicitForceSolver(LumpedLinearSolver):
         return self._f_int[self._layer_dofs[layer]].reshape(-1, self.dim).copy()
 
     def step(self) -> None:
-        c, tr, dt = self._c, self._tr, self.dt
-        np.multiply(c.a, 0.5 * dt, out=tr.v)
-        tr.v += c.v
-        np.multiply(tr.v, dt, out=tr.u)
-        tr.u += c.u
+        tr, dt = self._tr, self.dt
+        self._half_step()
         if self.load is not None:
             self._load_at(self.t + dt)
         if self.drive is not None:
@@ -73,11 +69,5 @@ class ExplicitForceSolver(LumpedLinearSolver):
         if self._presc_idx.size:
             tr.u[self._presc_idx] = self._presc_vals
         self._accel(tr)
-        np.multiply(tr.a, 0.5 * dt, out=self._tmp)
-        tr.v += self._tmp
-        if self._presc_idx.size:
-            p = self._presc_idx
-            tr.v[p] = (tr.u[p] - c.u[p]) / dt
-            if self.drive is not None:
-                tr.v[self._drive_idx] = self.drive.du(self.t + dt)
+        self._finish_velocity()
         self._trial = True

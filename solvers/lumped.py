@@ -327,6 +327,7 @@ class LumpedLinearSolver(Solver, Checkpointing):
         self._tr = State(np.zeros(n), np.zeros(n), np.zeros(n))
         self._f = np.zeros(n)
         self._tmp = np.zeros(n)
+        self._drive_idx = np.asarray(self.drive.dofs if self.drive is not None else (), dtype=np.int64)
         self._presc_vals = self._c.u[self._presc_idx].copy()
         self._load_at(0.0)
         self._accel(self._c)
@@ -366,6 +367,25 @@ class LumpedLinearSolver(Solver, Checkpointing):
             self.f_ext += self._f_base
             if self._force_idx.size:
                 self.f_ext[self._force_idx] = self._force_vals
+
+    def _half_step(self) -> None:
+        """Trial v_{n+1/2} = v_n + dt/2 a_n (m/s) and u_{n+1} = u_n + dt v_{n+1/2} (m), every dof."""
+        c, tr, dt = self._c, self._tr, self.dt
+        np.multiply(c.a, 0.5 * dt, out=tr.v)
+        tr.v += c.v
+        np.multiply(tr.v, dt, out=tr.u)
+        tr.u += c.u
+
+    def _finish_velocity(self) -> None:
+        """v_{n+1} = v_{n+1/2} + dt/2 a_{n+1} (m/s); prescribed dofs (u_{n+1} - u_n) / dt, driven ones the drive's du."""
+        c, tr, dt = self._c, self._tr, self.dt
+        np.multiply(tr.a, 0.5 * dt, out=self._tmp)
+        tr.v += self._tmp
+        if self._presc_idx.size:
+            p = self._presc_idx
+            tr.v[p] = (tr.u[p] - c.u[p]) / dt
+            if self.drive is not None:
+                tr.v[self._drive_idx] = self.drive.du(self.t + dt)
 
     def _drive_value(self, t: float) -> None:
         """Write the drive's displacement at ``t`` (s) into the prescribed values."""
