@@ -6,12 +6,14 @@ Two solver processes on one Linux host exchange one frame per time step each way
 shared-memory segment that the binding solver creates (name ``pdfe-<16 random hex digits>``,
 mode 0600) and the connecting solver attaches by that name (never creating or unlinking
 anything). The reader of a frame spins on its sequence number for a bounded, adaptive time (at
-most ``spin_max_s``, 50 us) and then blocks on a Unix stream socket in the abstract namespace
+most ``spin_max_s``) and then blocks on a Unix stream socket in the abstract namespace
 (``\\0pdfe-<hex>``: no file); the writer sends a wake-up byte on it only when the reader has said
 that it is going to sleep. When both solvers step at the same time on their own cores the frame
-is usually there within the spin: no system call, no scheduler wake-up. On an oversubscribed
-machine the spins fail, the budget drops to zero and the link blocks like a socket, probing now
-and then whether spinning pays again (:meth:`ShmPeerLink._wait_for`).
+is usually there within the spin: no system call, no scheduler wake-up. Whether to spin at all
+is decided by the machine, not by how the last spins went: while the kernel's count of runnable
+tasks leaves a CPU to each solver the reader spins up to ``spin_max_s`` (1 ms) per wait; when
+it does not (another program is busy, or both solvers share one CPU) the budget is 0 and the
+link blocks like a socket (:class:`~pdfe.protocols.cpu_room.CpuRoom`, :meth:`ShmPeerLink._wait_for`).
 
 Layout (``docs/protocol.md`` section 10 is normative; little-endian int64 words / float64, every
 block 64-byte aligned; ``N`` = 4 slots, capacity ``C`` float64 values a slot)::
@@ -84,6 +86,7 @@ import weakref
 
 import numpy as np
 
+from pdfe.protocols.cpu_room import CpuRoom
 from pdfe.protocols.peer import PeerFailure, PeerLinkBase
 from pdfe.protocols.wire import F64
 
@@ -257,7 +260,11 @@ class ShmPeerLink(PeerLinkBase):
 
     transport = "shm"
 
-    def __init__(self, seg: _Segment, creator: bool, fence: str | None = None, spin_max_s: float = 50e-6, sleep_slice_s: float = 0.1):
+    #: a wait samples the machine's runnable tasks every this many waits
+    SAMPLE_EVERY = 16
+
+    def __init__(self, seg: _Segment, creator: bool, fence: str | None = None, spin_max_s: float = 1e-3, sleep_slice_s: float = 0.1,
+                 room: CpuRoom | None = None):
         super().__init__()
         self._seg = seg
         self.creator = creator
@@ -288,11 +295,11 @@ class ShmPeerLink(PeerLinkBase):
         self._sent = 0  # frames written / read on this side's channels
         self._got = 0
         self.spin_max_ns = int(spin_max_s * 1e9)
-        self._spin_ns = self.spin_max_ns
-        self._p = 1.0  # moving average of spin successes
-        self._blocked = 0
+        self.room = room if room is not None else CpuRoom()
+        self._waits = 0
+        self._crowded = False
         self.sleep_slice_ms = max(1, int(sleep_slice_s * 1000))
-        self.stats = {"fast": 0, "spin_ok": 0, "spin_fail": 0, "sleeps": 0, "wakeups_sent": 0, "lost_wakeups": 0, "probe": 0}
+        self.stats = {"fast": 0, "spin_ok": 0, "spin_fail": 0, "sleeps": 0, "wakeups_sent": 0, "lost_wakeups": 0, "crowded_waits": 0}
         self._listen: socket.socket | None = None
         self._sock: socket.socket | None = None
         self._peer_eof = False
@@ -482,49 +489,35 @@ class ShmPeerLink(PeerLinkBase):
 
     # -- waiting ---------------------------------------------------------------------------------
     def _wait_for(self, s0: int, k: int, step: int) -> None:
-        """Spin up to the adaptive budget, then block on the wake-up socket until seq == k
-        (bounded by the timeout). No sched_yield() while spinning: with a CPU-bound process on
-        our core it hands that process a whole time slice (measured: ~1 ms waits).
+        """Spin up to the budget, then block on the wake-up socket until seq == k (bounded by
+        the timeout). No sched_yield() while spinning: with a CPU-bound process on our core it
+        hands that process a whole time slice (measured: ~1 ms waits).
 
-        Budget rule: ``_p`` is a moving average of how often spinning caught the frame. A
-        success keeps the budget at >= 4x the wait it took (8 us at least, ``spin_max_s`` at
-        most); a failure halves it; a frame caught only after twice the budget (we were
-        preempted while spinning) counts as a failure. When spinning stops paying (``_p`` < 0.5:
-        the peer shares our core, or the machine is oversubscribed) the budget is 0, pure
-        blocking, with a full-budget probe every 64 waits so that spinning resumes when the
-        machine frees up.
+        Budget: ``spin_max_ns`` while each solver has a CPU of its own, 0 (block at once) while
+        the machine is crowded (:class:`~pdfe.protocols.cpu_room.CpuRoom`, sampled every
+        :attr:`SAMPLE_EVERY` waits). Not from the spins' success: a spin fails on an idle
+        machine too when the peer's step is slow (a chunk boundary, a page fault), and a rule
+        that then stops spinning puts both sides to sleep, where each wake-up delays the other's
+        frame past the next spin: they never spin again.
         """
-        w = self._w
-        clock = time.perf_counter_ns
-        t0 = clock()
-        budget = self._spin_ns
-        if budget <= 0 and self.spin_max_ns > 0:
-            self._blocked += 1
-            if self._blocked % 64 == 0:
-                budget = self.spin_max_ns
-                self.stats["probe"] += 1
-        if budget > 0:
-            end = t0 + budget
+        if self._waits % self.SAMPLE_EVERY == 0:
+            self._crowded = self.room.sample(peer_awake=not self._w[self._out + _SLEEP])
+        self._waits += 1
+        if self._crowded:
+            self.stats["crowded_waits"] += 1
+        elif self.spin_max_ns > 0:
+            w = self._w
+            clock = time.perf_counter_ns
+            end = clock() + self.spin_max_ns
             while True:
                 for _ in range(16):
                     if w[s0] == k:
-                        waited = clock() - t0
-                        if waited <= 2 * budget:
-                            self.stats["spin_ok"] += 1
-                            self._p = max(0.6, 0.9 * self._p + 0.1)
-                            self._spin_ns = min(self.spin_max_ns, max(self._spin_ns, 4 * waited, 8000))
-                        else:
-                            self._spin_failed(budget)
+                        self.stats["spin_ok"] += 1
                         return
                 if clock() > end:
                     break
-            self._spin_failed(budget)
+            self.stats["spin_fail"] += 1
         self._sleep_until(s0, k, step)
-
-    def _spin_failed(self, budget: int) -> None:
-        self.stats["spin_fail"] += 1
-        self._p *= 0.9
-        self._spin_ns = 0 if self._p < 0.5 else budget // 2
 
     def _sleep_until(self, s0: int, k: int, step: int) -> None:
         w = self._w
@@ -611,6 +604,7 @@ class ShmPeerLink(PeerLinkBase):
             if s is not None:
                 s.close()
         self._sock = self._listen = None
+        self.room.close()
         self._release_views()
         if self.creator:
             self.unlink()

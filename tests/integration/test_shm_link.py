@@ -28,6 +28,7 @@ import zmq
 from pdfe.cases import case_to_toml, load_case
 from pdfe.coupling_manager.api import run
 from pdfe.protocols import messages as m
+from pdfe.protocols import shm_link
 from pdfe.protocols.peer import PeerFailure, PeerLink
 from pdfe.protocols.shm_link import ENDPOINT_RE, ShmPeerLink, make_fences, shm_available
 from pdfe.protocols.wire import decode_header, encode
@@ -506,3 +507,61 @@ def test_sigterm_ends_a_solver_blocked_on_a_silent_attached_peer(tmp_path):
         for p in (pp, fp):
             p.terminate()
             p.wait(GUARD_S)
+
+
+class _FixedRoom:
+    """A CpuRoom whose verdict is set by the test (the real one reads /proc/loadavg)."""
+
+    def __init__(self, crowded: bool):
+        self.crowded, self.samples, self.crowded_samples = crowded, 0, 0
+
+    def sample(self, peer_awake: bool = True) -> bool:
+        self.samples += 1
+        return self.crowded
+
+    def close(self) -> None:
+        pass
+
+
+@pytest.mark.parametrize("crowded", [False, True])
+def test_the_reader_spins_only_while_each_solver_has_a_cpu(crowded):
+    """A reader thread waits for frames the main thread publishes later: with room it spins and
+    catches every frame without sleeping (the budget, 60 s, outlasts any delay here); on a crowded
+    machine it never spins, it sleeps at once and the writer wakes it. Each frame is published
+    only once the reader is seen waiting (spinning: its wait counter moved; sleeping: its
+    ``sleeping`` word is set), so every receive takes the path under test."""
+    a = ShmPeerLink.create(capacity=8 + 4 + PROBES, room=_FixedRoom(False))
+    b = ShmPeerLink.attach(a.endpoint, spin_max_s=60.0, room=_FixedRoom(crowded))
+    try:
+        assert a.accept_peer(GUARD_S)
+        for link in (a, b):
+            link.configure((8, 1), (8, 1), PROBES, PROBES, GUARD_S)
+        steps, got, errors = 20, [], []
+
+        def reader():
+            try:
+                for s in range(1, steps + 1):
+                    got.append(b.recv(s).copy())
+            except Exception as err:  # noqa: BLE001 - reported by the main thread
+                errors.append(err)
+
+        t = threading.Thread(target=reader)
+        t.start()
+        sleeping_word = b._in + shm_link._SLEEP  # the reader's 'sleeping' control line
+        for s in range(1, steps + 1):
+            while not errors and (b._w[sleeping_word] != s if crowded else b._waits < s):
+                pass  # wait for the reader to be waiting for frame s (an event, not a clock)
+            a.send(s, values(1, s, 8), row(1, s, PROBES))
+        t.join(GUARD_S)
+        assert not errors and len(got) == steps
+        assert all(g.tobytes() == values(1, s, 8).tobytes() for s, g in enumerate(got, 1))
+        st = b.stats
+        if crowded:
+            assert st["spin_ok"] == st["spin_fail"] == 0 and st["sleeps"] >= steps and st["crowded_waits"] == steps
+            assert a.stats["wakeups_sent"] == steps
+        else:
+            assert st["spin_ok"] == steps and st["sleeps"] == 0 and st["crowded_waits"] == 0
+            assert a.stats["wakeups_sent"] == 0
+    finally:
+        a.close()
+        b.close()

@@ -1,0 +1,67 @@
+"""CpuRoom: the verdict 'is there a CPU for each of two busy-waiting solvers' from the kernel's
+runnable-task count, read from files written here in /proc/loadavg's format."""
+
+from __future__ import annotations
+
+import pytest
+
+from pdfe.protocols.cpu_room import CpuRoom
+
+
+def _room(tmp_path, running: int, cpus: int) -> tuple[CpuRoom, object]:
+    f = tmp_path / "loadavg"
+    f.write_text(f"0.50 0.40 0.30 {running}/123 4567\n")
+    return CpuRoom(cpus=cpus, path=str(f)), f
+
+
+def test_two_solvers_on_two_cpus_have_room(tmp_path):
+    room, _ = _room(tmp_path, running=2, cpus=2)  # this solver and its computing peer
+    assert room.runnable() == 2
+    assert not any(room.sample(peer_awake=True) for _ in range(20))
+    assert room.samples == 20 and room.crowded_samples == 0
+
+
+def test_a_busy_program_makes_it_crowded_and_leaving_frees_it(tmp_path):
+    room, f = _room(tmp_path, running=3, cpus=2)
+    verdicts = [room.sample() for _ in range(4)]
+    assert verdicts == [False, False, True, True]  # one sample is not enough: 1 - 0.75^3 > 0.5
+    f.write_text("0.50 0.40 0.30 2/123 4567\n")
+    verdicts = [room.sample() for _ in range(4)]
+    assert verdicts[-1] is False and verdicts[0] is True
+
+
+def test_an_asleep_peer_is_not_counted_as_running(tmp_path):
+    room, _ = _room(tmp_path, running=2, cpus=2)  # this solver + one other program; the peer sleeps
+    assert [room.sample(peer_awake=False) for _ in range(3)] == [False, False, True]
+    room2, _ = _room(tmp_path, running=2, cpus=2)  # the same count with the peer computing: just the two solvers
+    assert [room2.sample(peer_awake=True) for _ in range(3)] == [False, False, False]
+
+
+def test_one_cpu_never_has_room(tmp_path):
+    room, _ = _room(tmp_path, running=1, cpus=1)
+    for _ in range(3):
+        room.sample(peer_awake=False)
+    assert room.crowded
+
+
+@pytest.mark.parametrize("text", ["", "garbage\n", "1 2 3 x/y 5\n"])
+def test_an_unreadable_count_leaves_the_verdict_alone(tmp_path, text):
+    f = tmp_path / "loadavg"
+    f.write_text(text)
+    room = CpuRoom(cpus=2, path=str(f))
+    assert room.runnable() is None and room.sample() is False and room.samples == 0
+
+
+def test_no_such_file_means_no_verdict(tmp_path):
+    room = CpuRoom(cpus=2, path=str(tmp_path / "missing"))
+    assert not room.available and room.sample() is False
+    room.close()
+
+
+def test_the_real_count_is_readable_on_linux():
+    room = CpuRoom()
+    n = room.runnable()
+    assert room.cpus >= 1
+    if room.available:
+        assert n is not None and n >= 1  # this process is running while it reads
+    room.close()
