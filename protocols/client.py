@@ -74,6 +74,7 @@ class ZmqEndpoint:
         self.peer_public_key = ""
         self.limits: m.Limits | None = None
         self.run_seconds = 0.0  # direct data path: time inside 'run' requests, and waiting for the peer
+        self.link_counts: dict[str, int] = {}  # and how its link's receives went (RunReply.link_counts, summed)
         self.wait_seconds = 0.0
         self._streamed: list[dict[str, np.ndarray]] = []  # history rows that came with commit/advance replies
 
@@ -268,6 +269,8 @@ class ZmqEndpoint:
         rep, arr = self.recv(m.RunReply, timeout_s)
         self.run_seconds += rep.seconds
         self.wait_seconds += rep.wait_seconds
+        for k, v in rep.link_counts.items():
+            self.link_counts[k] = self.link_counts.get(k, 0) + v
         rows = split_rows(arr)
         if rows is None:
             raise SolverFailure(self.name, "run reply without the history rows of its steps", rep.step, 1, "run", "schema")
@@ -383,4 +386,6 @@ class ZmqDirectPath:
         return rows
 
     def stats(self) -> dict[str, float]:
-        return {f"peer_{k}_{ep.name}": getattr(ep, f"{k}_seconds") for ep in (self.fe, self.pd) for k in ("run", "wait")}
+        out = {f"peer_{k}_{ep.name}": getattr(ep, f"{k}_seconds") for ep in (self.fe, self.pd) for k in ("run", "wait")}
+        out.update({f"peer_{k}_{ep.name}": float(v) for ep in (self.fe, self.pd) for k, v in ep.link_counts.items()})
+        return out

@@ -12,9 +12,9 @@ test checks that the page and the models agree.
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, StringConstraints
 
 from pdfe.protocols.lifecycle import PROTOCOL_VERSION
 
@@ -299,6 +299,11 @@ class RunReply(Reply):
     t: float = _f("its time (s)")
     seconds: float = _f("wall time of the run request in the solver (s)", ge=0)
     wait_seconds: float = _f("the part of it spent waiting for the peer's frames (s)", ge=0)
+    link_counts: dict[Annotated[str, StringConstraints(max_length=32)], Annotated[int, Field(ge=0, le=MAX_INDEX)]] = _f(
+        "optional, informative: how the link's receives of this run went (the built-in shared-memory link: 'fast' frame "
+        "already there, 'spin_ok', 'spin_fail', 'sleeps', 'wakeups_sent', 'crowded_waits')",
+        default_factory=dict, max_length=16,
+    )
 
 
 class ErrorReply(_Msg):

@@ -599,6 +599,7 @@ class SolverServer:
         send, recv, w = self._peer_cfg
         t0 = time.perf_counter()
         p.wait = 0.0
+        counts0 = dict(getattr(p, "stats", {}))
         p.set_timeout(req.peer_timeout_s or self._peer_timeout_s)
         p.drive(exchange_steps(self.solver, send, recv, w, req.step, req.n_steps), self.solver.last_row)
         u = self.solver.fields()["u"]
@@ -606,7 +607,9 @@ class SolverServer:
             raise RuntimeError(f"non-finite displacements after step {self.committed}: the run is unstable")
         seconds = time.perf_counter() - t0
         n = self.committed
-        return encode(m.RunReply(id=req.id, step=n, t=float(n * self.info.dt), seconds=seconds, wait_seconds=p.wait), self._rows(req.step))
+        counts = {k: int(v - counts0.get(k, 0)) for k, v in getattr(p, "stats", {}).items()}
+        return encode(m.RunReply(id=req.id, step=n, t=float(n * self.info.dt), seconds=seconds, wait_seconds=p.wait, link_counts=counts),
+                      self._rows(req.step))
 
 
 def _request_digest(header: dict, arrays: dict[str, np.ndarray]) -> bytes:
