@@ -34,7 +34,11 @@ def max_frequency_squared(mass: np.ndarray, stiffness: sp.spmatrix, free: np.nda
     symmetric = abs(scaled - scaled.T).max() <= 1e-12 * abs(scaled).max() if n > 1 else True
     if symmetric and n > 400:
         bw = int(np.max(np.abs(scaled.tocoo().row - scaled.tocoo().col))) if scaled.nnz else 0
-        if bw <= 64:  # banded (1D chains): LAPACK banded eigen-solver, O(n bw^2)
+        if bw <= 64 and n > STURM_ABOVE:  # long chains: O(n) per bisection step
+            top = top_eigenvalue_sturm(scaled)
+            if top is not None:
+                return top
+        if bw <= 64:  # banded (1D chains): LAPACK banded eigen-solver (its time grows as n^2: 7 s at 3e4 nodes)
             import scipy.linalg as sla
 
             band = np.zeros((bw + 1, n))
@@ -54,6 +58,47 @@ def max_frequency_squared(mass: np.ndarray, stiffness: sp.spmatrix, free: np.nda
     else:  # shift-invert near the Gershgorin bound: milliseconds instead of minutes
         val = top_eigenvalues(mass, stiffness, free)
     return float(np.max(np.abs(val)))
+
+
+#: matrices larger than this (and banded) get their top eigenvalue by Sturm bisection, not LAPACK
+STURM_ABOVE = 20000
+
+
+def top_eigenvalue_sturm(a: sp.spmatrix, rel_tol: float = 1e-12) -> float | None:
+    """An upper bound within ``rel_tol`` of the largest eigenvalue of the symmetric sparse ``a``
+    (its units), by bisection on Sylvester's inertia: the number of eigenvalues below x is the
+    number of negative pivots of an LDL^T factorization of a - x I. The factorization is SuperLU's
+    in natural order with the diagonal always taken as pivot (U's diagonal is D then), O(n b^2)
+    for bandwidth b: 45 factorizations, 1.3 s at 3e4 nodes where LAPACK's banded solver takes 7 s,
+    9 s at 3e5. Bracket: Gershgorin's discs. A zero pivot makes SuperLU permute rows, which voids
+    the count (an exactly singular factor has no count): the point is then moved inside the
+    bracket; None if that keeps failing.
+    """
+    import scipy.sparse.linalg as spla
+
+    n = a.shape[0]
+    a = sp.csc_matrix(a)
+    radius = np.asarray(abs(a).sum(axis=1)).ravel()
+    diag = a.diagonal()
+    lo, hi = float(np.min(2 * diag - radius)), float(np.max(radius))
+    eye = sp.identity(n, format="csc")
+    natural = np.arange(n)
+    while hi - lo > rel_tol * max(abs(hi), abs(lo)):
+        for k in range(5):
+            x = lo + (hi - lo) * (0.5 + 0.05 * k)
+            try:
+                lu = spla.splu(a - x * eye, permc_spec="NATURAL", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+            except RuntimeError:  # exactly singular: x is an eigenvalue, or a pivot is 0
+                continue
+            if np.array_equal(lu.perm_r, natural) and np.array_equal(lu.perm_c, natural):
+                break
+        else:
+            return None
+        if np.count_nonzero(lu.U.diagonal() < 0) == n:
+            hi = x  # every eigenvalue lies below x
+        else:
+            lo = x
+    return hi
 
 
 def top_eigenvalues(mass: np.ndarray, stiffness: sp.spmatrix, free: np.ndarray, k: int = 1) -> np.ndarray:
