@@ -21,6 +21,9 @@ The last line is ``ratio <shm loop / in-process loop>`` for case 1 (the first li
 
 Usage: python bench/cosim_overhead.py [--repeat 3] [--t-end-case1 25e-3] [--links shm,ipc] [--busy 0] [--peers]
        [--no-curve] [--kernels auto|numpy|numba]
+
+Kernels: every solver of every path uses the same policy (--kernels; numba by default when installed,
+loaded before the loop starts, so that the loops compare the same per-step arithmetic).
 """
 
 from __future__ import annotations
@@ -94,7 +97,7 @@ def bench_case(name: str, overrides: list[str], repeat: int, links: tuple[str, .
     case = pdfe.load_case(name, overrides + ["time.snapshot_times=[]", "metrics.tip_windows=[]"])
     steps = case.n_steps
     loops = {"inproc": [], **{lk: [] for lk in links}}
-    setups, msgs, waits = [], [], []
+    setups, msgs, waits, counts = [], [], [], []
     api.ZmqEndpoint = Counting  # count the manager's requests without touching the product code path
     for _ in range(repeat):
         for path in loops:
@@ -109,6 +112,8 @@ def bench_case(name: str, overrides: list[str], repeat: int, links: tuple[str, .
                     setups.append(m["setup_seconds"])
                     msgs.append(Counting.sent)
                     waits.append((m.get("peer_wait_fe", float("nan")), m.get("peer_wait_pd", float("nan"))))
+                    counts.append({k[5:]: v for k, v in m.items() if k.startswith("peer_") and k.endswith(("_fe", "_pd"))
+                                   and k.split("_")[1] in ("fast", "spin", "sleeps", "crowded")})
             loops[path].append(m["loop_seconds"])
     med = {k: statistics.median(v) for k, v in loops.items()}
     li = med["inproc"]
@@ -124,6 +129,10 @@ def bench_case(name: str, overrides: list[str], repeat: int, links: tuple[str, .
     print(f"  start-up + handshake (2 processes) median {statistics.median(setups):.3f} s")
     print(f"  messages per step: 2 solver<->solver frames + {statistics.median(msgs) / steps:.4f} manager requests (chunked run/history)")
     print(f"  time a solver waits for its peer's frame, per step ({links[0]}): FE {1e6 * w[0] / steps:.1f} us, PD {1e6 * w[1] / steps:.1f} us")
+    if counts and counts[0]:
+        c = {k: statistics.median(x[k] for x in counts) for k in counts[0]}
+        print("  link receives per step (median run; fast = frame already there): " + ", ".join(
+            f"{who.upper()} " + " ".join(f"{k[:-3]} {c[k] / steps:.3f}" for k in sorted(c) if k.endswith("_" + who)) for who in ("fe", "pd")))
     return {"inproc": li, **med, "steps": steps}
 
 
@@ -160,10 +169,16 @@ def main() -> None:
     ap.add_argument("--peers", action="store_true", help="also run MUSCLE3 on the same exchange (needs muscle3)")
     ap.add_argument("--no-curve", dest="curve", action="store_false", help="skip the CURVE measurement")
     ap.add_argument("--curve-steps", type=int, default=3000)
-    ap.add_argument("--kernels", default=None, help="PDFE_KERNELS for every solver of the run (default: as set, else auto)")
+    ap.add_argument("--kernels", default=None, help="PDFE_KERNELS for every solver of the run (default: as set, else numba when "
+                    "importable: with 'auto' this process keeps the kernels it loaded in its first in-process run, while every "
+                    "coupled run starts fresh solver processes that load them again mid-run)")
     args = ap.parse_args()
     if args.kernels:
         os.environ["PDFE_KERNELS"] = args.kernels
+    elif "PDFE_KERNELS" not in os.environ:
+        import importlib.util
+
+        os.environ["PDFE_KERNELS"] = "numba" if importlib.util.find_spec("numba") else "numpy"
     links = tuple(args.links.split(","))
     os.environ.setdefault("PDFE_CACHE", tempfile.mkdtemp(prefix="pdfe-bench-cache-"))
     busy = [subprocess.Popen([sys.executable, "-c", BUSY]) for _ in range(args.busy)]

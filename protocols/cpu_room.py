@@ -12,9 +12,11 @@ While one solver waits for its peer's frame the peer is computing it, so the two
 for two runnable tasks (one when the peer is asleep on this side's frame). The others are what is
 left: ``others = nr_running - 1 - (peer awake)``. There is room for both solvers to spin when
 ``others <= cpus - 2`` (``cpus``: the CPUs this process may run on). A moving average of that
-test over samples (weight 1/4) makes :attr:`crowded` true when room was missing at more than
-half of the recent samples: one kernel thread that ran at a sample does not stop the spinning,
-a CPU-bound program that keeps running does. On one CPU there is never room (two spinners on
+test over samples (weight 1/8) makes :attr:`crowded` true once room was missing at 6 samples
+in a row (or at most of the recent ones): a kernel thread, or the manager and the ZeroMQ I/O
+threads busy for a moment at a chunk boundary, do not stop the spinning (with weight 1/4, three
+samples, they did at about 1 % of the waits, each such sleep costing a wake-up of 100-200 us on
+this VM); a CPU-bound program that keeps running does, within about 6 x 16 waits. On one CPU there is never room (two spinners on
 one CPU only take turns).
 
 Without ``/proc/loadavg`` (not Linux, or no procfs) the count is unknown and :attr:`crowded`
@@ -31,7 +33,7 @@ class CpuRoom:
     """Samples ``nr_running`` and keeps the verdict: is there room for two busy-waiting solvers?"""
 
     #: weight of the newest sample in the moving average
-    WEIGHT = 0.25
+    WEIGHT = 0.125
 
     def __init__(self, cpus: int | None = None, path: str = "/proc/loadavg"):
         if cpus is None:

@@ -169,6 +169,10 @@ class PeerLinkBase:
             got = self._recv_frame(step)
         finally:
             self.wait += time.perf_counter() - t0
+        return self._accept(got, step)
+
+    def _accept(self, got: np.ndarray, step: int) -> np.ndarray:
+        """Check a received frame (length, step, every number finite), keep its row, return its values (a view)."""
         n_in = self.shape_in[0] * self.shape_in[1]
         if got.size != self._n_frame_in or got[0] != step or not np.isfinite(got).all():
             raise PeerFailure(

@@ -105,6 +105,7 @@ _HDR_WORDS = 8
 _ACK, _SLEEP, _CLOSED = 0, 8, 16
 _CTRL_WORDS = 24
 _SLOT_HDR_WORDS = 8  # seq, step, count, pad x 5
+_WAKE_FLAGS = int(socket.MSG_DONTWAIT | socket.MSG_NOSIGNAL)  # a plain int: OR-ing the enum flags costs ~0.5 us a call
 
 
 class ShmUnavailable(RuntimeError):
@@ -292,6 +293,7 @@ class ShmPeerLink(PeerLinkBase):
         self._out_s0 = [self._slot0(self._out, j) for j in range(self.nslots)]  # word offsets of the slots' headers
         self._in_s0 = [self._slot0(self._in, j) for j in range(self.nslots)]
         self._inbuf = np.empty(1 + self.capacity)
+        self._out_vals: list[np.ndarray] | None = None  # slot views for the configured frame sizes (configure)
         self._sent = 0  # frames written / read on this side's channels
         self._got = 0
         self.spin_max_ns = int(spin_max_s * 1e9)
@@ -434,20 +436,51 @@ class ShmPeerLink(PeerLinkBase):
                 self._finalizer.detach()
 
     # -- data path -------------------------------------------------------------------------------
+    def configure(self, shape_out: tuple[int, int], shape_in: tuple[int, int], own_probes: int, peer_probes: int, timeout_s: float) -> None:
+        super().configure(shape_out, shape_in, own_probes, peer_probes, timeout_s)
+        n_out, n_row = self._n_out, self._buf.size - 1 - self._n_out
+        # views of every slot for frames of the configured sizes: a step's frame is written and read without slicing
+        self._out_vals = [sl[:n_out] for sl in self._out_slots]
+        self._out_rows = [sl[n_out:n_out + n_row] for sl in self._out_slots]
+        self._in_views = [sl[: self._n_frame_in - 1] for sl in self._in_slots]
+        self._frame_in = np.empty(self._n_frame_in)
+        self._n_payload_out = n_out + n_row
+
+    def send(self, step: int, values: np.ndarray, row: np.ndarray) -> None:
+        """Write this step's values (m) and the last committed row straight into the next slot and publish it."""
+        if self._out_vals is None:
+            raise RuntimeError("ShmPeerLink.send before configure(): the frame sizes are not known")
+        j, s0, k = self._next_slot(step)
+        w = self._w
+        w[s0 + 1] = step
+        w[s0 + 2] = self._n_payload_out
+        self._out_vals[j][:] = np.asarray(values).reshape(-1)
+        self._out_rows[j][:] = row
+        self._publish(s0, k)
+
     def _send_frame(self, frame: np.ndarray, step: int) -> None:
         """Publish ``frame`` (``[step, payload...]``) as the channel's next frame, waking the reader if it sleeps."""
-        self._ensure_connected(step)
-        w = self._w
-        k = self._sent + 1
+        j, s0, k = self._next_slot(step)
         n = frame.size - 1
-        if w[self._out + _ACK] < k - self.nslots:
-            self._await_ack(k, step)
-            self._acq()
-        j = (k - 1) % self.nslots
-        s0 = self._out_s0[j]
+        w = self._w
         w[s0 + 1] = int(frame[0])
         w[s0 + 2] = n
         self._out_slots[j][:n] = frame[1:]
+        self._publish(s0, k)
+
+    def _next_slot(self, step: int) -> tuple[int, int, int]:
+        """(slot, word offset of its header, frame number) of this side's next frame, once the slot is free."""
+        self._ensure_connected(step)
+        k = self._sent + 1
+        if self._w[self._out + _ACK] < k - self.nslots:
+            self._await_ack(k, step)
+            self._acq()
+        j = (k - 1) % self.nslots
+        return j, self._out_s0[j], k
+
+    def _publish(self, s0: int, k: int) -> None:
+        """Release fence, seq = k, full fence; one wake-up byte when the reader said it sleeps."""
+        w = self._w
         self._rel()
         w[s0] = k  # publish
         self._sent = k
@@ -455,7 +488,7 @@ class ShmPeerLink(PeerLinkBase):
         if w[self._out + _SLEEP]:
             self.stats["wakeups_sent"] += 1
             try:
-                self._sock.send(b"\x01", socket.MSG_DONTWAIT | socket.MSG_NOSIGNAL)
+                self._sock.send(b"\x01", _WAKE_FLAGS)
             except BlockingIOError:
                 pass  # the reader has unread wake-up bytes: it wakes anyway
             except OSError:
@@ -476,9 +509,14 @@ class ShmPeerLink(PeerLinkBase):
         got_step, n = w[s0 + 1], w[s0 + 2]
         if not 0 <= n <= self.capacity:
             raise PeerFailure("peer_error", f"peer frame for step {got_step} claims {n} values; the link's slots hold {self.capacity} (expected step {step})")
-        buf = self._inbuf[: 1 + n]
-        buf[0] = got_step
-        np.copyto(buf[1:], self._in_slots[j][:n])
+        if n == self._n_frame_in - 1:  # the configured size: preset views
+            buf = self._frame_in
+            buf[0] = got_step
+            np.copyto(buf[1:], self._in_views[j])
+        else:  # any other count within the slot: copied, then refused by the length check
+            buf = self._inbuf[: 1 + n]
+            buf[0] = got_step
+            np.copyto(buf[1:], self._in_slots[j][:n])
         self._acq()
         if w[s0] != k:  # overwritten while being read: the writer ignored our ack
             raise PeerFailure("peer_error", f"peer frame {k} was overwritten while being read at step {step}")
@@ -581,7 +619,7 @@ class ShmPeerLink(PeerLinkBase):
 
     # -- teardown --------------------------------------------------------------------------------
     def _release_views(self) -> None:
-        for name in ("_out_slots", "_in_slots", "_vals"):
+        for name in ("_out_slots", "_in_slots", "_vals", "_out_vals", "_out_rows", "_in_views"):
             if hasattr(self, name):
                 delattr(self, name)
         try:

@@ -8,6 +8,15 @@ import pytest
 from pdfe.protocols.cpu_room import CpuRoom
 
 
+def _flip() -> int:
+    """Samples of 'no room' in a row after which the verdict is crowded: 1 - (1 - w)^n > 1/2."""
+    n, missing = 0, 0.0
+    while missing <= 0.5:
+        n += 1
+        missing += CpuRoom.WEIGHT * (1.0 - missing)
+    return n
+
+
 def _room(tmp_path, running: int, cpus: int) -> tuple[CpuRoom, object]:
     f = tmp_path / "loadavg"
     f.write_text(f"0.50 0.40 0.30 {running}/123 4567\n")
@@ -23,23 +32,26 @@ def test_two_solvers_on_two_cpus_have_room(tmp_path):
 
 def test_a_busy_program_makes_it_crowded_and_leaving_frees_it(tmp_path):
     room, f = _room(tmp_path, running=3, cpus=2)
-    verdicts = [room.sample() for _ in range(4)]
-    assert verdicts == [False, False, True, True]  # one sample is not enough: 1 - 0.75^3 > 0.5
+    n = _flip()
+    assert n > 2  # one kernel thread seen at a sample or two does not stop the spinning
+    verdicts = [room.sample() for _ in range(n + 1)]
+    assert verdicts == [False] * (n - 1) + [True, True]
     f.write_text("0.50 0.40 0.30 2/123 4567\n")
-    verdicts = [room.sample() for _ in range(4)]
-    assert verdicts[-1] is False and verdicts[0] is True
+    verdicts = [room.sample() for _ in range(3 * n)]
+    assert verdicts[0] is True and verdicts[-1] is False
 
 
 def test_an_asleep_peer_is_not_counted_as_running(tmp_path):
     room, _ = _room(tmp_path, running=2, cpus=2)  # this solver + one other program; the peer sleeps
-    assert [room.sample(peer_awake=False) for _ in range(3)] == [False, False, True]
+    n = _flip()
+    assert [room.sample(peer_awake=False) for _ in range(n)] == [False] * (n - 1) + [True]
     room2, _ = _room(tmp_path, running=2, cpus=2)  # the same count with the peer computing: just the two solvers
-    assert [room2.sample(peer_awake=True) for _ in range(3)] == [False, False, False]
+    assert not any(room2.sample(peer_awake=True) for _ in range(n))
 
 
 def test_one_cpu_never_has_room(tmp_path):
     room, _ = _room(tmp_path, running=1, cpus=1)
-    for _ in range(3):
+    for _ in range(_flip()):
         room.sample(peer_awake=False)
     assert room.crowded
 
