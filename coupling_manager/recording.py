@@ -111,7 +111,7 @@ class Recorder:
         out["snapshot_t"] = np.array([self.actual.get(s, s) * case.time.dt for s in done])
         for k, info in enumerate(self.infos):
             for sub in info.subdomains.values():
-                nodes = np.asarray(sub.nodes, dtype=np.int64)
+                nodes = sub.node_array()
                 out[f"x_{sub.model}"] = _squeeze(info.x[nodes], info.dim)
                 snaps = [self.snaps[s][k]["u"][nodes] for s in done]
                 shape = (0, nodes.size) + ((info.dim,) if info.dim > 1 else ())

@@ -75,13 +75,60 @@ class LayerInfo(BaseModel):
     quantity: LayerQuantity = "displacement"
 
 
+#: most runs a subdomain may list in ``ranges``
+MAX_RANGES = 65536
+
+
 class SubdomainInfo(BaseModel):
-    """A part of a solver's nodes that belongs to one model (``fe`` or ``pd``)."""
+    """A part of a solver's nodes that belongs to one model (``fe`` or ``pd``): given as ``nodes``
+    (a list of indices) or, compactly, as ``ranges`` (runs of consecutive indices), not both.
+    Read it with :meth:`node_array` (whichever form it came in)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
     model: Literal["fe", "pd"]
-    nodes: list[int] = Field(description="indices of the nodes whose fields belong to this model (free and prescribed)")
+    nodes: list[int] = Field(default_factory=list, description="indices of the nodes whose fields belong to this model (free and prescribed)")
+    ranges: list[Annotated[list[int], Field(min_length=2, max_length=2)]] = Field(
+        default_factory=list, max_length=MAX_RANGES,
+        description=(
+            "the same as runs [start, stop) of consecutive node indices, start < stop, in increasing order, instead of "
+            "nodes: the form for large subdomains (a message header is at most 1 MiB: about 200,000 listed nodes)"
+        ),
+    )
+
+    @model_validator(mode="after")
+    def _one_form(self) -> SubdomainInfo:
+        if self.nodes and self.ranges:
+            raise ValueError("give a subdomain's nodes either as nodes or as ranges, not both")
+        last = 0
+        for a, b in self.ranges:
+            if not last <= a < b:
+                raise ValueError(f"subdomain range [{a}, {b}) must have {last} <= start < stop (increasing, not overlapping)")
+            last = b
+        return self
+
+    @classmethod
+    def of(cls, model: str, nodes: np.ndarray) -> SubdomainInfo:
+        """The compact form of ``nodes`` (indices): runs when they are fewer than a tenth of the nodes, else the list."""
+        nodes = np.asarray(nodes, dtype=np.int64)
+        if nodes.size > 1 and np.all(np.diff(nodes) > 0):
+            cut = np.flatnonzero(np.diff(nodes) != 1) + 1
+            starts, stops = nodes[np.r_[0, cut]], nodes[np.r_[cut - 1, nodes.size - 1]] + 1
+            if starts.size * 10 <= nodes.size:
+                return cls(model=model, ranges=np.column_stack([starts, stops]).tolist())
+        return cls(model=model, nodes=nodes.tolist())
+
+    def node_array(self) -> np.ndarray:
+        """The subdomain's node indices (int64), from whichever form it was given in."""
+        if self.ranges:
+            return np.concatenate([np.arange(a, b, dtype=np.int64) for a, b in self.ranges])
+        return np.asarray(self.nodes, dtype=np.int64)
+
+    def stop(self) -> int:
+        """One past the largest node index (0 when empty), without expanding the ranges."""
+        if self.ranges:
+            return self.ranges[-1][1]
+        return max(self.nodes) + 1 if self.nodes else 0
 
 
 class SolverInfo(BaseModel):
@@ -125,7 +172,9 @@ class SolverInfo(BaseModel):
             raise ValueError(f"x has {d} columns and components {self.components} but dim = {self.dim}")
         for kind, table in (("layer", self.layers), ("subdomain", self.subdomains)):
             for lname, item in table.items():
-                if item.nodes and (min(item.nodes) < 0 or max(item.nodes) >= n):
+                low = item.ranges[0][0] if getattr(item, "ranges", None) else (min(item.nodes) if item.nodes else 0)
+                high = item.stop() - 1 if kind == "subdomain" else (max(item.nodes) if item.nodes else -1)
+                if low < 0 or high >= n:
                     raise ValueError(f"{kind} {lname!r} has node indices outside 0..{n - 1}")
         return self
 

@@ -243,7 +243,7 @@ class LumpedLinearSolver(Solver, Checkpointing):
         self.history = History(self.probes.size)
         self._record()
         self.subdomains = {
-            sname: SubdomainInfo(model=model, nodes=np.asarray(nodes, dtype=np.int64).tolist())
+            sname: SubdomainInfo.of(model, nodes)
             for sname, (model, nodes) in (subdomains or {kind: (kind, np.arange(n_nodes))}).items()
         }
         self._checkpoint: tuple | None = None

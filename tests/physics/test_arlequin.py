@@ -237,11 +237,11 @@ def test_geometry_and_subdomains():
     x_lo, x_hi = info.coupling_zone
     h = case.fe_dx
     assert x_hi - x_lo == pytest.approx(3 * h) and abs(0.5 * (x_lo + x_hi) - 4.75) <= 0.5 * h
-    xf, xp = info.x[info.subdomains["fe"].nodes, 0], info.x[info.subdomains["pd"].nodes, 0]
+    xf, xp = info.x[info.subdomains["fe"].node_array(), 0], info.x[info.subdomains["pd"].node_array(), 0]
     assert xf[0] == 0 and xf[-1] == pytest.approx(x_hi) and np.all(np.diff(xf) > 0)
     assert xp[-1] == pytest.approx(5.0) and xp[0] > x_lo - case.pd_dx and np.all(np.diff(xp) > 0)
-    assert info.kind == "arlequin" and s.probes.tolist() == [info.subdomains["pd"].nodes[-1]]
-    assert s.drive.dofs == (info.subdomains["pd"].nodes[-1],) and s.fixed.tolist() == [info.subdomains["fe"].nodes[0]]
+    assert info.kind == "arlequin" and s.probes.tolist() == [info.subdomains["pd"].node_array()[-1]]
+    assert s.drive.dofs == (info.subdomains["pd"].node_array()[-1],) and s.fixed.tolist() == [info.subdomains["fe"].node_array()[0]]
     assert np.all(m.x_pd[m.coupled] <= x_hi + 1e-12)
 
 
