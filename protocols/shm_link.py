@@ -11,7 +11,8 @@ most ``spin_max_s``) and then blocks on a Unix stream socket in the abstract nam
 that it is going to sleep. When both solvers step at the same time on their own cores the frame
 is usually there within the spin: no system call, no scheduler wake-up. Whether to spin at all
 is decided by the machine, not by how the last spins went: while the kernel's count of runnable
-tasks leaves a CPU to each solver the reader spins up to ``spin_max_s`` (1 ms) per wait; when
+tasks leaves a CPU to each solver the reader spins up to ``spin_max_s`` (1 ms) per wait, or
+twice its usual wait when that is longer (at most ``spin_grow_s``, 50 ms); when
 it does not (another program is busy, or both solvers share one CPU) the budget is 0 and the
 link blocks like a socket (:class:`~pdfe.protocols.cpu_room.CpuRoom`, :meth:`ShmPeerLink._wait_for`).
 
@@ -256,7 +257,8 @@ class ShmPeerLink(PeerLinkBase):
 
     :meth:`create` on the binding side (endpoint ``shm://pdfe-<hex>``), :meth:`attach` on the
     other. ``wait`` accumulates the seconds spent in receive; ``stats`` counts frames found at
-    once, spins that caught a frame or failed, sleeps, wake-ups sent and lost wake-ups.
+    once, spins that caught a frame or failed, sleeps, wake-ups sent, lost wake-ups and waits that
+    did not spin because the machine was crowded (the server reports them in ``RunReply.link_counts``).
     """
 
     transport = "shm"
@@ -265,7 +267,7 @@ class ShmPeerLink(PeerLinkBase):
     SAMPLE_EVERY = 16
 
     def __init__(self, seg: _Segment, creator: bool, fence: str | None = None, spin_max_s: float = 1e-3, sleep_slice_s: float = 0.1,
-                 room: CpuRoom | None = None):
+                 room: CpuRoom | None = None, spin_grow_s: float = 0.05):
         super().__init__()
         self._seg = seg
         self.creator = creator
@@ -297,6 +299,8 @@ class ShmPeerLink(PeerLinkBase):
         self._sent = 0  # frames written / read on this side's channels
         self._got = 0
         self.spin_max_ns = int(spin_max_s * 1e9)
+        self.spin_grow_ns = int(spin_grow_s * 1e9)
+        self._wait_ema_ns = 0.0  # moving average of how long the peer's frames took to come (ns)
         self.room = room if room is not None else CpuRoom()
         self._waits = 0
         self._crowded = False
@@ -531,31 +535,40 @@ class ShmPeerLink(PeerLinkBase):
         the timeout). No sched_yield() while spinning: with a CPU-bound process on our core it
         hands that process a whole time slice (measured: ~1 ms waits).
 
-        Budget: ``spin_max_ns`` while each solver has a CPU of its own, 0 (block at once) while
-        the machine is crowded (:class:`~pdfe.protocols.cpu_room.CpuRoom`, sampled every
-        :attr:`SAMPLE_EVERY` waits). Not from the spins' success: a spin fails on an idle
-        machine too when the peer's step is slow (a chunk boundary, a page fault), and a rule
-        that then stops spinning puts both sides to sleep, where each wake-up delays the other's
-        frame past the next spin: they never spin again.
+        Budget: while each solver has a CPU of its own, ``spin_max_ns`` or twice the usual wait
+        (a moving average), whichever is longer, at most ``spin_grow_ns`` (0: no growth): a peer
+        whose steps take 2 ms is waited for spinning too, so it never pays a wake-up system call
+        per step nor this side a scheduler wake-up. 0 (block at once) while the machine is
+        crowded (:class:`~pdfe.protocols.cpu_room.CpuRoom`, sampled every :attr:`SAMPLE_EVERY`
+        waits). Not from the spins' success: a spin fails on an idle machine too when the peer's
+        step is slow (a chunk boundary, a page fault), and a rule that then stops spinning puts
+        both sides to sleep, where each wake-up delays the other's frame past the next spin: they
+        never spin again.
         """
         if self._waits % self.SAMPLE_EVERY == 0:
             self._crowded = self.room.sample(peer_awake=not self._w[self._out + _SLEEP])
         self._waits += 1
+        clock = time.perf_counter_ns
+        t0 = clock()
         if self._crowded:
             self.stats["crowded_waits"] += 1
         elif self.spin_max_ns > 0:
             w = self._w
-            clock = time.perf_counter_ns
-            end = clock() + self.spin_max_ns
+            budget = self.spin_max_ns
+            if self.spin_grow_ns > budget:
+                budget = min(self.spin_grow_ns, max(budget, int(2 * self._wait_ema_ns)))
+            end = t0 + budget
             while True:
                 for _ in range(16):
                     if w[s0] == k:
                         self.stats["spin_ok"] += 1
+                        self._wait_ema_ns += 0.125 * (clock() - t0 - self._wait_ema_ns)
                         return
                 if clock() > end:
                     break
             self.stats["spin_fail"] += 1
         self._sleep_until(s0, k, step)
+        self._wait_ema_ns += 0.125 * (clock() - t0 - self._wait_ema_ns)
 
     def _sleep_until(self, s0: int, k: int, step: int) -> None:
         w = self._w

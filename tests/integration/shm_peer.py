@@ -6,7 +6,7 @@ ROLE 'attach': attach to ENDPOINT; ROLE 'create': create a link and print ``ENDP
 (ENDPOINT is then ignored). Each step s = 1..STEPS it sends ``values(seed_out, s, n_out)`` with
 the history row ``row(seed_out, s, probes)`` and checks that what arrives is bitwise
 ``values(seed_in, s, n_in)`` and its row ``row(seed_in, s, probes)``.
-Options: n_out, n_in, probes, seed_out, seed_in, spin (s), fence, slice (s), timeout (s),
+Options: n_out, n_in, probes, seed_out, seed_in, spin (s), grow (s, the longest grown spin; 0: none), fence, slice (s), timeout (s),
 then=exit|hold|wait (after the steps: exit, block on stdin, or wait for one more step),
 link=shm|zmq (zmq: a pdfe.protocols.peer.PeerLink PAIR connected to ENDPOINT),
 bad=nan|step (the first frame carries a NaN, or the step after the expected one).
@@ -46,7 +46,8 @@ def main() -> int:
     o = dict(a.split("=", 1) for a in sys.argv[4:])
     n_out, n_in, probes = int(o.get("n_out", 8)), int(o.get("n_in", 8)), int(o.get("probes", 2))
     seed_out, seed_in = int(o.get("seed_out", 2)), int(o.get("seed_in", 1))
-    kw = {"spin_max_s": float(o.get("spin", 50e-6)), "sleep_slice_s": float(o.get("slice", 0.1)), "fence": o.get("fence") or None}
+    kw = {"spin_max_s": float(o.get("spin", 50e-6)), "sleep_slice_s": float(o.get("slice", 0.1)), "fence": o.get("fence") or None,
+          "spin_grow_s": float(o.get("grow", 0.05))}
     timeout = float(o.get("timeout", 30))
     if o.get("link", "shm") == "zmq":
         import zmq

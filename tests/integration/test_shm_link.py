@@ -165,8 +165,8 @@ def test_no_lost_wakeup_under_stress(fence, spin):
     """Every wait takes the sleep path (spin 0) or races it (2 us spins): all 10,000 exchanges
     complete and no blocking wait ever ends by its 60 s slice with the frame already there."""
     steps = 10000
-    link = _created(fence=fence, spin_max_s=spin, sleep_slice_s=60.0)
-    p = _start("attach", link.endpoint, str(steps), f"fence={fence}", f"spin={spin}", "slice=60")
+    link = _created(fence=fence, spin_max_s=spin, sleep_slice_s=60.0, spin_grow_s=0.0)
+    p = _start("attach", link.endpoint, str(steps), f"fence={fence}", f"spin={spin}", "slice=60", "grow=0")
     try:
         _exchange(link, steps)
         done = _expect(p, "DONE")
@@ -523,15 +523,19 @@ class _FixedRoom:
         pass
 
 
-@pytest.mark.parametrize("crowded", [False, True])
-def test_the_reader_spins_only_while_each_solver_has_a_cpu(crowded):
+@pytest.mark.parametrize("crowded,grown", [(False, False), (True, False), (False, True)])
+def test_the_reader_spins_only_while_each_solver_has_a_cpu(crowded, grown):
     """A reader thread waits for frames the main thread publishes later: with room it spins and
     catches every frame without sleeping (the budget, 60 s, outlasts any delay here); on a crowded
     machine it never spins, it sleeps at once and the writer wakes it. Each frame is published
     only once the reader is seen waiting (spinning: its wait counter moved; sleeping: its
-    ``sleeping`` word is set), so every receive takes the path under test."""
+    ``sleeping`` word is set), so every receive takes the path under test. ``grown``: a budget of
+    1 us that has grown to twice the usual wait (set to 1000 s: capped at 60 s) spins as well."""
     a = ShmPeerLink.create(capacity=8 + 4 + PROBES, room=_FixedRoom(False))
-    b = ShmPeerLink.attach(a.endpoint, spin_max_s=60.0, room=_FixedRoom(crowded))
+    spin = {"spin_max_s": 1e-6, "spin_grow_s": 60.0} if grown else {"spin_max_s": 60.0}
+    b = ShmPeerLink.attach(a.endpoint, room=_FixedRoom(crowded), **spin)
+    if grown:
+        b._wait_ema_ns = 1e12  # the moving average of the waits: 1000 s
     try:
         assert a.accept_peer(GUARD_S)
         for link in (a, b):
