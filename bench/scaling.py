@@ -10,6 +10,11 @@ of steps per size (enough for about a second of work). For every size and --repe
                 both step at once (cost >= max(FE, PD) + what the exchange adds);
 * ``ipc``     - the same over ZeroMQ PAIR (ipc), with --links shm,ipc.
 
+Every figure is a difference of two runs, of S and 2 S steps, divided by S: the cost of one more
+step, without what a run costs once whatever its length (the run request and its reply, the
+first chunk, the peer's set-up), which a single run of a few hundred steps would spread over
+them (at 1e5 nodes and 200 steps, 45 ms of it looked like +225 us per step).
+
 Printed per size (medians, us per step): in process, coupled, each solver's own compute per step
 in the coupled run (time in ``run`` minus time waiting for the peer), the exposed wait, and the
 coupled overhead = coupled - max(FE compute, PD compute): what coupling costs beyond the slower
@@ -41,11 +46,10 @@ from pdfe.coupling_manager.api import solver_processes  # noqa: E402
 X_I, L = 0.5, 1.0
 
 
-def case_for(n_pd: float, steps_hint: float):
-    """Case 1 with ~n_pd PD nodes in the PD subdomain, dt = dt_crit(PD) / 2 and a few hundred to thousands of steps."""
+def case_for(n_pd: float, steps: int):
+    """Case 1 with ~n_pd PD nodes in the PD subdomain, dt = dt_crit(PD) / 2 and ``steps`` steps."""
     dx = (L - X_I) / n_pd
     dt = 0.5 * 1.100e-6 * dx / 2e-4  # PD's critical step is proportional to dx (1.100e-6 s at dx = 2e-4 m, README)
-    steps = int(max(200, min(20000, steps_hint / n_pd)))
     t_end = steps * dt
     return pdfe.load_case("free_vibration", [f"pd.dx={dx:.12g}", f"time.dt={dt:.12g}", f"time.t_end={t_end:.12g}",
                                              "time.snapshot_times=[]", "metrics.tip_windows=[]", f"coupling.x_interface={X_I}"])
@@ -80,22 +84,28 @@ def main() -> None:
           f"PDFE_KERNELS={os.environ.get('PDFE_KERNELS', 'auto')}, OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS', 'default')}")
     rows = []
     for n in (float(x) for x in args.sizes.split(",")):
-        case = case_for(n, args.work)
-        steps = case.n_steps
+        steps = int(max(200, min(20000, args.work / n)))
+        short, long = case_for(n, steps), case_for(n, 2 * steps)
+        case = short
         res = {"inproc": [], **{lk: [] for lk in links}}
         comp = {lk: [] for lk in links}
         for _ in range(args.repeat):
-            res["inproc"].append(loop_inproc(case)["loop_seconds"] / steps)
+            t = [loop_inproc(c)["loop_seconds"] for c in (short, long)]
+            res["inproc"].append((t[1] - t[0]) / steps)
             for lk in links:
-                m = loop_coupled(case, lk)
-                assert m["peer_link"] == lk, m["peer_link"]
-                res[lk].append(m["loop_seconds"] / steps)
-                fe_c = (m["peer_run_fe"] - m["peer_wait_fe"]) / steps
-                pd_c = (m["peer_run_pd"] - m["peer_wait_pd"]) / steps
-                comp[lk].append((fe_c, pd_c, m["peer_wait_fe"] / steps, m["peer_wait_pd"] / steps, res[lk][-1] - max(fe_c, pd_c)))
+                m = [loop_coupled(c, lk) for c in (short, long)]
+                assert m[0]["peer_link"] == lk, m[0]["peer_link"]
+
+                def per_step(key):
+                    return (m[1][key] - m[0][key]) / steps
+
+                res[lk].append(per_step("loop_seconds"))
+                fe_c = per_step("peer_run_fe") - per_step("peer_wait_fe")
+                pd_c = per_step("peer_run_pd") - per_step("peer_wait_pd")
+                comp[lk].append((fe_c, pd_c, per_step("peer_wait_fe"), per_step("peer_wait_pd"), res[lk][-1] - max(fe_c, pd_c)))
         pd_nodes = pdfe.build_solver("pd", case, "schwarz").describe().n_nodes
         med = {k: statistics.median(v) for k, v in res.items()}
-        line = f"PD nodes {pd_nodes:>8d} ({steps:>5d} steps): in process {1e6 * med['inproc']:9.1f} us/step"
+        line = f"PD nodes {pd_nodes:>8d} ({steps:>5d} / {2 * steps:>5d} steps): in process {1e6 * med['inproc']:9.1f} us/step"
         for lk in links:
             c = [statistics.median(x[i] for x in comp[lk]) for i in range(5)]
             line += (f" | {lk}: {1e6 * med[lk]:9.1f} us/step ({med[lk] / med['inproc']:.2f}x), compute FE {1e6 * c[0]:.1f} PD {1e6 * c[1]:.1f}, "

@@ -602,9 +602,8 @@ class SolverServer:
         counts0 = dict(getattr(p, "stats", {}))
         p.set_timeout(req.peer_timeout_s or self._peer_timeout_s)
         p.drive(exchange_steps(self.solver, send, recv, w, req.step, req.n_steps), self.solver.last_row)
-        u = self.solver.fields()["u"]
-        if not np.all(np.isfinite(u)):
-            raise RuntimeError(f"non-finite displacements after step {self.committed}: the run is unstable")
+        if not np.all(np.isfinite(self.solver.last_row())):  # O(1): fields() would copy every array of a 1e6-node solver per chunk
+            raise RuntimeError(f"non-finite energies or probe displacements after step {self.committed}: the run is unstable")
         seconds = time.perf_counter() - t0
         n = self.committed
         counts = {k: int(v - counts0.get(k, 0)) for k, v in getattr(p, "stats", {}).items()}
