@@ -21,7 +21,11 @@ one CPU only take turns).
 
 Without ``/proc/loadavg`` (not Linux, or no procfs) the count is unknown and :attr:`crowded`
 stays false: the link then spins at most its bounded budget per wait before it blocks, which
-wastes at most that budget on a crowded machine.
+wastes at most that budget on a crowded machine. In a container whose ``/proc/loadavg`` is the
+host's, a busy host makes every verdict crowded: the link then never spins (safe, slower).
+``PDFE_SHM_SPIN`` overrides the verdict: ``auto`` (default, as above), ``always`` (never
+crowded: cores reserved for the solvers, e.g. a pinned HPC job) or ``never`` (always crowded:
+block like a socket).
 """
 
 from __future__ import annotations
@@ -35,7 +39,14 @@ class CpuRoom:
     #: weight of the newest sample in the moving average
     WEIGHT = 0.125
 
-    def __init__(self, cpus: int | None = None, path: str = "/proc/loadavg"):
+    #: valid values of PDFE_SHM_SPIN
+    MODES = ("auto", "always", "never")
+
+    def __init__(self, cpus: int | None = None, path: str = "/proc/loadavg", mode: str | None = None):
+        mode = (os.environ.get("PDFE_SHM_SPIN", "auto") if mode is None else mode).strip().lower() or "auto"
+        if mode not in self.MODES:
+            raise ValueError(f"PDFE_SHM_SPIN={mode!r} is not valid; valid: {', '.join(self.MODES)}")
+        self.mode = mode
         if cpus is None:
             try:
                 cpus = len(os.sched_getaffinity(0))
@@ -57,7 +68,10 @@ class CpuRoom:
 
     @property
     def crowded(self) -> bool:
-        """True when room for both solvers was missing at more than half of the recent samples."""
+        """True when room for both solvers was missing at more than half of the recent samples
+        (always False with mode 'always', always True with 'never')."""
+        if self.mode != "auto":
+            return self.mode == "never"
         return self._missing > 0.5
 
     def runnable(self) -> int | None:
@@ -73,7 +87,7 @@ class CpuRoom:
     def sample(self, peer_awake: bool = True) -> bool:
         """Take one sample (call while waiting for the peer: it is then computing, ``peer_awake``)
         and return :attr:`crowded`."""
-        n = self.runnable()
+        n = self.runnable() if self.mode == "auto" else None
         if n is None:
             return self.crowded
         others = n - 1 - (1 if peer_awake else 0)

@@ -77,3 +77,18 @@ def test_the_real_count_is_readable_on_linux():
     if room.available:
         assert n is not None and n >= 1  # this process is running while it reads
     room.close()
+
+
+@pytest.mark.parametrize("mode,crowded", [("always", False), ("never", True), (" Always ", False)])
+def test_pdfe_shm_spin_overrides_the_count(tmp_path, monkeypatch, mode, crowded):
+    monkeypatch.setenv("PDFE_SHM_SPIN", mode)
+    f = tmp_path / "loadavg"
+    f.write_text("0.50 0.40 0.30 9/123 4567\n" if not crowded else "0.50 0.40 0.30 1/123 4567\n")
+    room = CpuRoom(cpus=2, path=str(f))
+    assert [room.sample() for _ in range(3 * _flip())][-1] is crowded and room.crowded is crowded
+
+
+def test_a_bad_pdfe_shm_spin_is_refused_naming_it(monkeypatch):
+    monkeypatch.setenv("PDFE_SHM_SPIN", "sometimes")
+    with pytest.raises(ValueError, match="PDFE_SHM_SPIN='sometimes' is not valid; valid: auto, always, never"):
+        CpuRoom()
