@@ -9,7 +9,6 @@ sends them to the solvers at set-up (``peer_setup``).
 
 from __future__ import annotations
 
-
 import numpy as np
 
 from pdfe.coupling_manager.mapping import MappingError, tensor_interpolation

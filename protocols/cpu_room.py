@@ -16,8 +16,8 @@ test over samples (weight 1/8) makes :attr:`crowded` true once room was missing 
 in a row (or at most of the recent ones): a kernel thread, or the manager and the ZeroMQ I/O
 threads busy for a moment at a chunk boundary, do not stop the spinning (with weight 1/4, three
 samples, they did at about 1 % of the waits, each such sleep costing a wake-up of 100-200 us on
-this VM); a CPU-bound program that keeps running does, within about 6 x 16 waits. On one CPU there is never room (two spinners on
-one CPU only take turns).
+this VM); a CPU-bound program that keeps running does, within about 6 x 16 waits. On one CPU
+there is never room (two spinners on one CPU only take turns).
 
 Without ``/proc/loadavg`` (not Linux, or no procfs) the count is unknown and :attr:`crowded`
 stays false: the link then spins at most its bounded budget per wait before it blocks, which

@@ -172,9 +172,10 @@ class SolverInfo(BaseModel):
             raise ValueError(f"x has {d} columns and components {self.components} but dim = {self.dim}")
         for kind, table in (("layer", self.layers), ("subdomain", self.subdomains)):
             for lname, item in table.items():
-                low = item.ranges[0][0] if getattr(item, "ranges", None) else (min(item.nodes) if item.nodes else 0)
-                high = item.stop() - 1 if kind == "subdomain" else (max(item.nodes) if item.nodes else -1)
-                if low < 0 or high >= n:
+                # a subdomain's ranges start at >= 0 (its own check) and end at stop(); lists are scanned
+                low = min(item.nodes) if item.nodes else 0
+                high = item.stop() if kind == "subdomain" else (max(item.nodes) + 1 if item.nodes else 0)
+                if low < 0 or high > n:
                     raise ValueError(f"{kind} {lname!r} has node indices outside 0..{n - 1}")
         return self
 

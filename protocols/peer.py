@@ -107,8 +107,8 @@ class PeerLinkBase:
     committed step (``[step, t, kinetic, strain, probes...]``), so each solver holds the other's
     record up to the step before its last frame (nothing committed is lost when one of them dies).
     This class does the framing, the checks of what arrives (length, step, finiteness), the
-    peer's rows and the drive loop; a transport moves the frames (:meth:`_send_frame`,
-    :meth:`_recv_frame`): :class:`PeerLink` (a ZeroMQ PAIR socket) or
+    peer's rows and the drive loop; a transport moves the frames (:meth:`_send_frame`, or its own
+    :meth:`send` writing in place; :meth:`_recv_frame`): :class:`PeerLink` (a ZeroMQ PAIR socket) or
     :class:`~pdfe.protocols.shm_link.ShmPeerLink` (shared memory on one host). Failures raise
     :class:`PeerFailure` with code ``peer_timeout``, ``peer_error`` or ``peer_gone``.
     """

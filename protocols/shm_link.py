@@ -451,40 +451,23 @@ class ShmPeerLink(PeerLinkBase):
         self._n_payload_out = n_out + n_row
 
     def send(self, step: int, values: np.ndarray, row: np.ndarray) -> None:
-        """Write this step's values (m) and the last committed row straight into the next slot and publish it."""
+        """Write this step's values (m) and the last committed row straight into the channel's next
+        slot (no intermediate frame: this transport replaces the base class's ``send``, not
+        ``_send_frame``), publish it, and wake the reader if it sleeps."""
         if self._out_vals is None:
             raise RuntimeError("ShmPeerLink.send before configure(): the frame sizes are not known")
-        j, s0, k = self._next_slot(step)
+        self._ensure_connected(step)
         w = self._w
+        k = self._sent + 1
+        if w[self._out + _ACK] < k - self.nslots:
+            self._await_ack(k, step)
+            self._acq()
+        j = (k - 1) % self.nslots
+        s0 = self._out_s0[j]
         w[s0 + 1] = step
         w[s0 + 2] = self._n_payload_out
         self._out_vals[j][:] = np.asarray(values).reshape(-1)
         self._out_rows[j][:] = row
-        self._publish(s0, k)
-
-    def _send_frame(self, frame: np.ndarray, step: int) -> None:
-        """Publish ``frame`` (``[step, payload...]``) as the channel's next frame, waking the reader if it sleeps."""
-        j, s0, k = self._next_slot(step)
-        n = frame.size - 1
-        w = self._w
-        w[s0 + 1] = int(frame[0])
-        w[s0 + 2] = n
-        self._out_slots[j][:n] = frame[1:]
-        self._publish(s0, k)
-
-    def _next_slot(self, step: int) -> tuple[int, int, int]:
-        """(slot, word offset of its header, frame number) of this side's next frame, once the slot is free."""
-        self._ensure_connected(step)
-        k = self._sent + 1
-        if self._w[self._out + _ACK] < k - self.nslots:
-            self._await_ack(k, step)
-            self._acq()
-        j = (k - 1) % self.nslots
-        return j, self._out_s0[j], k
-
-    def _publish(self, s0: int, k: int) -> None:
-        """Release fence, seq = k, full fence; one wake-up byte when the reader said it sleeps."""
-        w = self._w
         self._rel()
         w[s0] = k  # publish
         self._sent = k
