@@ -135,8 +135,11 @@ def relay_run(case, how: str, work: Path) -> tuple[float, int, float]:
     if how == "inproc":
         r = pdfe.run(case, "schwarz", transport="inproc", mode="relay")
         return r.metrics["loop_seconds"], 4 * case.n_steps, r.metrics["iterations_mean"]
-    if how == "launched":
-        r = pdfe.run(case, "schwarz", mode="relay")
+    if how in ("launched", "launched_zmq"):
+        r = pdfe.run(case, "schwarz", mode="relay", relay_link="zmq" if how == "launched_zmq" else "auto")
+        want = "zmq" if how == "launched_zmq" else "shm"
+        if r.metrics["relay_link"] != want:
+            raise RuntimeError(f"relay run {how!r} used relay_link {r.metrics['relay_link']!r}, not {want!r}")
         return r.metrics["loop_seconds"], Counting.sent, r.metrics["iterations_mean"]
     procs = [serve_by_hand(case, k, work) for k in ("fe", "pd")]
     try:
@@ -198,7 +201,7 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     print(f"load average {open('/proc/loadavg').read().split()[:3]}; case 1, {case.n_steps} steps, relay (Gauss-Seidel, eps {case.schwarz.eps:g})")
     print(f"advance request {sum(len(f) for f in req)} B in {len(req)} frames, reply {sum(len(f) for f in rep)} B in {len(rep)} frames")
     codes = {"": None, **({"before ": args.before} if args.before else {})}
-    hows = ("launched", "by_hand", "inproc")
+    hows = ("launched", "launched_zmq", "by_hand", "inproc")
     res = {k: [] for k in ("raw_curve", "raw_plain")}
     res.update({c + h: [] for c in codes for h in hows})
     iters = {}
@@ -215,14 +218,16 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     print(f"  raw DEALER/ROUTER round trip, CURVE      {us(med['raw_curve'])} us   runs {[round(1e6 * x, 1) for x in res['raw_curve']]}")
     print(f"  raw DEALER/ROUTER round trip, no CURVE   {us(med['raw_plain'])} us   runs {[round(1e6 * x, 1) for x in res['raw_plain']]}")
     for c in codes:
-        for how, label in (("launched", "relay, launched solvers (CURVE)"), ("by_hand", "relay, hand-started, no keys"), ("inproc", "relay in process (no transport)")):
+        for how, label in (("launched", "relay, launched, shm control channel"), ("launched_zmq", "relay, launched, ZeroMQ (CURVE)"),
+                           ("by_hand", "relay, hand-started, ZeroMQ, no keys"), ("inproc", "relay in process (no transport)")):
             q, it = iters[c + how]
             print(f"  {c + label:47s} {us(med[c + how])} us per exchange ({q:.2f} requests / step, {it:.2f} iterations / step)"
                   f"   runs {[round(1e6 * x, 1) for x in res[c + how]]}")
-        print(f"  {c}relay / raw round trip: CURVE {med[c + 'launched'] / med['raw_curve']:.2f}, no CURVE {med[c + 'by_hand'] / med['raw_plain']:.2f}")
-        print(f"  {c}transport share per exchange (relay - in process): CURVE {us(med[c + 'launched'] - med[c + 'inproc'])} us, "
-              f"no CURVE {us(med[c + 'by_hand'] - med[c + 'inproc'])} us")
-        print(f"  {c}CURVE cost per exchange: relay {us(med[c + 'launched'] - med[c + 'by_hand'])} us, raw {us(med['raw_curve'] - med['raw_plain'])} us")
+        print(f"  {c}relay / raw round trip (CURVE): shm control channel {med[c + 'launched'] / med['raw_curve']:.2f}, "
+              f"ZeroMQ {med[c + 'launched_zmq'] / med['raw_curve']:.2f}; no CURVE: ZeroMQ {med[c + 'by_hand'] / med['raw_plain']:.2f}")
+        print(f"  {c}transport share per exchange (relay - in process): shm {us(med[c + 'launched'] - med[c + 'inproc'])} us, "
+              f"ZeroMQ CURVE {us(med[c + 'launched_zmq'] - med[c + 'inproc'])} us, no CURVE {us(med[c + 'by_hand'] - med[c + 'inproc'])} us")
+        print(f"  {c}CURVE cost per exchange: relay {us(med[c + 'launched_zmq'] - med[c + 'by_hand'])} us, raw {us(med['raw_curve'] - med['raw_plain'])} us")
     if args.profile:
         import cProfile
         import pstats

@@ -18,7 +18,7 @@ from pathlib import Path
 from pdfe.cases.loader import case_to_toml, load_case
 from pdfe.cases.schema import Case
 from pdfe.cases.plate_schema import PlateCase
-from pdfe.coupling_manager.endpoints import Endpoint, InprocEndpoint
+from pdfe.coupling_manager.endpoints import RELAY_LINKS, Endpoint, InprocEndpoint
 from pdfe.coupling_manager.launch import Launched, start_solver, wait_ready
 from pdfe.coupling_manager.metrics import result_from
 from pdfe.coupling_manager import checkpoint as ckpt
@@ -103,6 +103,7 @@ def run(
     resume: str | Path | None = None,
     kinds: dict[str, str] | None = None,
     peer_link: str = "auto",
+    relay_link: str = "auto",
 ) -> Result:
     """Run ``case`` (a :class:`~pdfe.cases.schema.Case`, a built-in name or a TOML path) with ``method``.
 
@@ -114,7 +115,10 @@ def run(
     (default ``{"fe": "fe", "pd": "pd"}``). ``mode``: 'auto', 'peer', 'relay' (see :class:`Schwarz`).
     ``peer_link``: the direct data path between solver processes, 'auto' (shared memory when both
     were launched here and offer ``peer-shm``, else ipc; TCP to solvers elsewhere) or forced
-    'shm', 'ipc', 'tcp' (benchmarks); ``metrics["peer_link"]`` says which was used.
+    'shm', 'ipc', 'tcp' (benchmarks); ``metrics["peer_link"]`` says which was used. ``relay_link``:
+    how the relayed modes' per-step requests travel, 'auto' (a shared-memory control channel to each
+    solver on this host that offers ``control-shm``), 'shm' (insist) or 'zmq' (the sockets);
+    ``metrics["relay_link"]`` says which.
 
     Returns the :class:`Result` (arrays and metrics in memory). With ``out`` the result directory
     is checked before anything is computed and written at the end (``overwrite`` replaces an
@@ -129,6 +133,8 @@ def run(
         raise ValueError(f"transport {transport!r} is not valid; valid: 'zmq', 'inproc'")
     if peer_link not in ("auto", "shm", "ipc", "tcp"):
         raise ValueError(f"peer_link {peer_link!r} is not valid; valid: 'auto', 'shm', 'ipc', 'tcp'")
+    if relay_link not in RELAY_LINKS:
+        raise ValueError(f"relay_link {relay_link!r} is not valid; valid: {', '.join(repr(x) for x in RELAY_LINKS)}")
     if checkpoint_every is not None and not 1 <= checkpoint_every <= case.n_steps:
         raise ValueError(f"--checkpoint-every {checkpoint_every}: give a number of steps in 1..{case.n_steps}")
     output = _Output(out, overwrite)
@@ -138,7 +144,8 @@ def run(
         _log_case(case, method)
         cp = _load_resume(resume, case, method)
         if method == "schwarz":
-            outcome = _run_schwarz(case, fe, pd, transport, mode, keys, quiet, peer_timeout_s, pin_cpus, control, output, cp, kinds, peer_link)
+            outcome = _run_schwarz(case, fe, pd, transport, mode, keys, quiet, peer_timeout_s, pin_cpus, control, output, cp, kinds, peer_link,
+                                   relay_link)
         else:
             solver = build_solver(method, case, "reference")  # input errors raise here, before any write
             info = solver.describe()
@@ -203,7 +210,7 @@ def _log_case(case: Case, method: str) -> None:
 
 def _run_schwarz(case: Case, fe, pd, transport: str, mode: str, keys, quiet: bool, peer_timeout_s: float, pin,
                  control: RunControl, output: _Output, cp: ckpt.Checkpoint | None, kinds: dict[str, str] | None,
-                 peer_link: str = "auto") -> RunOutcome:
+                 peer_link: str = "auto", relay_link: str = "auto") -> RunOutcome:
     if getattr(case, "dim", 1) == 2:  # a bad layout is an input error: say so here, not from a child process
         from pdfe.solvers.plate_partition import plate_layout
 
@@ -225,7 +232,7 @@ def _run_schwarz(case: Case, fe, pd, transport: str, mode: str, keys, quiet: boo
     t_setup = time.perf_counter()  # launch, handshake and peer set-up: everything before the loop
     with solver_processes(case, fe, pd, keys, pin, kinds) as (fe_ep, pd_ep, launched):
         coupling = Schwarz(fe_ep, pd_ep, case, mode=mode, log=log, local=len(launched) == 2, peer_timeout_s=peer_timeout_s,
-                           peer_link=peer_link)
+                           peer_link=peer_link, relay_link=relay_link)
         if cp is not None:
             coupling.resume_from(cp)
         outcome = coupling.loop(quiet, control, out)

@@ -156,6 +156,30 @@ def choose_link(fe: Endpoint, pd: Endpoint, local: bool, want: str = "auto") -> 
     return want
 
 
+#: how relayed requests travel: 'auto' (a shared-memory control channel to each solver on this host that offers it), 'shm', 'zmq'
+RELAY_LINKS = ("auto", "shm", "zmq")
+
+
+def open_relay_links(eps: tuple[Endpoint, ...], local: bool, want: str = "auto") -> str:
+    """Give each solver process its shared-memory control channel (capability ``control-shm``)
+    when it runs on this host: ``local`` (launched here) or an ``ipc://`` endpoint; 'zmq' keeps the
+    sockets. Returns 'shm', 'zmq' or, when only some have one, e.g. 'fe:shm,pd:zmq' (in process: 'inproc').
+    ValueError for 'shm' that cannot be had for every solver."""
+    if want not in RELAY_LINKS:
+        raise ValueError(f"relay_link {want!r} is not valid; valid: {', '.join(RELAY_LINKS)}")
+    if all(ep.transport == "inproc" for ep in eps):
+        return "inproc"
+    got = []
+    for ep in eps:
+        here = local or str(getattr(ep, "endpoint", "")).startswith("ipc://")
+        ok = want != "zmq" and ep.transport == "zmq" and here and ep.open_control_shm()
+        if want == "shm" and not ok:
+            why = "to offer capability 'control-shm'" if "control-shm" not in ep.capabilities else "to run on this host"
+            raise ValueError(f"relay_link 'shm' needs solver {ep.name!r} {why}")
+        got.append("shm" if ok else "zmq")
+    return got[0] if len(set(got)) == 1 else ",".join(f"{ep.name}:{g}" for ep, g in zip(eps, got))
+
+
 def open_direct_path(fe: Endpoint, pd: Endpoint, fe_cfg: tuple, pd_cfg: tuple, link: str, peer_timeout_s: float) -> DirectPath:
     """The direct data path between ``fe`` and ``pd`` (both in process, or both over ZeroMQ).
 

@@ -37,7 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pdfe.cases.schema import Case
-from pdfe.coupling_manager.endpoints import Endpoint, InprocEndpoint, SolverFailure, choose_link, open_direct_path
+from pdfe.coupling_manager.endpoints import Endpoint, InprocEndpoint, SolverFailure, choose_link, open_direct_path, open_relay_links
 from pdfe.coupling_manager.recording import LogCapture, Progress, Recorder, RunControl, RunInterrupted, StepClock, empty_history
 from pdfe.coupling_manager.relaxation import make_relaxation
 from pdfe.coupling_manager.runner import RunOutcome
@@ -185,12 +185,16 @@ class Schwarz:
     'auto' (peer when both are explicit and relaxation is off, window when subcycling, else
     relay) or one of them forced. ``local``: both processes run on this host (the direct data
     path then uses shared memory when both offer ``peer-shm``, else an ipc socket; TCP otherwise);
-    ``peer_link`` forces one of 'shm', 'ipc', 'tcp' ('auto' chooses). :meth:`run` integrates to
+    ``peer_link`` forces one of 'shm', 'ipc', 'tcp' ('auto' chooses). In the other modes every
+    request crosses the manager: ``relay_link`` 'auto' sends the per-step ones through a
+    shared-memory control channel to each solver on this host that offers ``control-shm``, 'shm'
+    insists on it, 'zmq' keeps the sockets. :meth:`run` integrates to
     t_end and returns a :class:`~pdfe.coupling_manager.runner.RunOutcome`.
     """
 
     def __init__(self, fe: Solver | Endpoint, pd: Solver | Endpoint, case: Case, *, mode: str = "auto",
-                 log: logging.Logger | None = None, local: bool = False, peer_timeout_s: float = 3.0, peer_link: str = "auto"):
+                 log: logging.Logger | None = None, local: bool = False, peer_timeout_s: float = 3.0, peer_link: str = "auto",
+                 relay_link: str = "auto"):
         if mode not in MODES:
             raise ValueError(f"schwarz mode {mode!r} is not valid; valid modes: {', '.join(MODES)}")
         if peer_link not in ("auto", "shm", "ipc", "tcp"):
@@ -212,11 +216,14 @@ class Schwarz:
         self._peer_wait = peer_timeout_s
         self._resume = None
         self.link = None
-        if self.mode == "peer":  # refused here, before anything runs, when the forced link cannot be had
-            try:
+        self.relay_link = None
+        try:  # refused here, before anything runs, when the forced link cannot be had
+            if self.mode == "peer":
                 self.link = choose_link(self.fe, self.pd, local, peer_link)
-            except ValueError as err:
-                raise CouplingError(str(err)) from None
+            else:
+                self.relay_link = open_relay_links(self.endpoints, local, relay_link)
+        except ValueError as err:
+            raise CouplingError(str(err)) from None
 
     def _choose_mode(self, mode: str, fcaps: frozenset[str], pcaps: frozenset[str]) -> str:
         cfg = self.case.schwarz
@@ -601,6 +608,7 @@ class Schwarz:
             "transport": self.fe.transport,
             "schwarz_mode": self.mode,
             "peer_link": self.link,
+            "relay_link": self.relay_link,
             "schwarz_variant": "jacobi (exact, one exchange per step)" if self.mode == "peer" else case.schwarz.variant,
             "gamma1_layers": len(self.pd_info.layers[f.pd_in].nodes),
             "gamma2_layers": len(self.fe_info.layers[f.fe_in].nodes),

@@ -20,8 +20,12 @@ import zmq
 
 from pdfe.protocols import messages as m
 from pdfe.protocols.lifecycle import PROTOCOL_VERSION, SolverInfo
+from pdfe.protocols.peer import PeerFailure
 from pdfe.protocols.security import ClientKeys, apply_client
 from pdfe.protocols.wire import FrameError, decode_header, encode, encode_fields, send_frames, validate
+
+#: the requests a client sends through a shared-memory control channel when it has one (their replies are small)
+CHANNEL_OPS = frozenset({"advance", "commit", "rollback", "checkpoint", "restore"})
 
 
 class SolverFailure(RuntimeError):
@@ -68,6 +72,8 @@ class ZmqEndpoint:
         self.sock.connect(endpoint)
         self._ids = itertools.count(1)
         self._waiting: tuple[int, str, int | None, int | None] | None = None
+        self.control = None  # the shared-memory control channel (capability control-shm), once attached
+        self._via_channel = False  # the request awaiting its reply went through it
         self.session = ""
         self.info: SolverInfo | None = None
         self.capabilities: frozenset[str] = frozenset()
@@ -84,11 +90,26 @@ class ZmqEndpoint:
         self._send(encode(msg, arrays), msg.id, msg.op, step, it)
 
     def _send(self, frames: list, req_id: int, op: str, step: int | None, it: int | None) -> None:
+        ch = self.control
+        if ch is not None and op in CHANNEL_OPS and ch.fits(frames):
+            try:
+                ch.write(frames, req_id)
+            except PeerFailure as err:
+                raise self._channel_failure(err, step, it, op) from None
+            self._waiting, self._via_channel = (req_id, op, step, it), True
+            return
         try:
             send_frames(self.sock, frames)
         except zmq.Again:
             raise SolverFailure(self.name, "could not send (no connection to the solver)", step, it, op, "timeout") from None
-        self._waiting = (req_id, op, step, it)
+        self._waiting, self._via_channel = (req_id, op, step, it), False
+
+    def _channel_failure(self, err: PeerFailure, step, it, op) -> SolverFailure:
+        """The SolverFailure of a control channel whose solver is gone (``peer_gone``) or took nothing in time."""
+        if err.code == "peer_gone":
+            _await_exit(self, 1.0)  # its end closed as it died: let it finish exiting
+            return SolverFailure(self.name, self.alive() or f"closed its control channel: {err}", step, it, op, "died")
+        return SolverFailure(self.name, self.alive() or f"control channel: {err}", step, it, op, "died" if self.alive() else "timeout")
 
     def alive(self) -> str | None:
         """None while the solver's process runs (or is not ours to watch), else how it ended or froze."""
@@ -107,24 +128,11 @@ class ZmqEndpoint:
         timeout = self.timeout_s if timeout_s is None else timeout_s
         deadline = time.monotonic() + timeout
         while True:
-            try:
-                frames = self.sock.recv_multipart()  # small replies: copied frames are cheaper than zero-copy ones
-            except zmq.Again:  # a slice passed without a reply
-                frames = None
+            frames = self._next_reply(req_id, step, it, op)
             if frames is not None:
-                try:
-                    header, arrays = decode_header(frames)
-                except FrameError as err:
-                    raise SolverFailure(self.name, f"undecodable reply: {err}", step, it, op, "bad_frame") from None
-                if header.get("id") in (req_id, -1):
-                    self._waiting = None
-                    if header.get("ok") is not True:
-                        err = m.ErrorReply.model_validate(header)
-                        raise SolverFailure(self.name, f"[{err.code}] {err.message}", step, it, op, err.code, err.step)
-                    try:
-                        return validate(model, header), arrays
-                    except FrameError as err:
-                        raise SolverFailure(self.name, f"reply does not follow the protocol: {err}", step, it, op, "schema") from None
+                got = self._accept_reply(frames, model, req_id, step, it, op)
+                if got is not None:
+                    return got
                 if time.monotonic() < deadline:
                     continue  # a late reply to an earlier, timed-out request
             dead = self.alive()
@@ -132,6 +140,40 @@ class ZmqEndpoint:
                 raise SolverFailure(self.name, dead, step, it, op, "died")
             if time.monotonic() >= deadline:
                 raise SolverFailure(self.name, f"no reply within {timeout:.3g} s (hung?)", step, it, op, "timeout")
+
+    def _next_reply(self, req_id: int, step, it, op) -> list | None:
+        """The next reply's frames on the way the request went, or None when a slice passed without one."""
+        if not self._via_channel:
+            try:
+                return self.sock.recv_multipart()  # small replies: copied frames are cheaper than zero-copy ones
+            except zmq.Again:
+                return None
+        ch = self.control
+        try:
+            if not ch.wait(req_id, self.SLICE_MS / 1000, peer_busy=True):
+                return None
+            return ch.take(req_id)[1]
+        except PeerFailure as err:
+            if err.code == "peer_error":
+                raise SolverFailure(self.name, f"undecodable reply: {err}", step, it, op, "bad_frame") from None
+            raise self._channel_failure(err, step, it, op) from None
+
+    def _accept_reply(self, frames: list, model: type[m.Reply], req_id: int, step, it, op) -> tuple[Any, dict] | None:
+        """The validated reply of request ``req_id`` (None: a reply to an earlier request); SolverFailure for an error reply."""
+        try:
+            header, arrays = decode_header(frames)
+        except FrameError as err:
+            raise SolverFailure(self.name, f"undecodable reply: {err}", step, it, op, "bad_frame") from None
+        if header.get("id") not in (req_id, -1):
+            return None
+        self._waiting = None
+        if header.get("ok") is not True:
+            err = m.ErrorReply.model_validate(header)
+            raise SolverFailure(self.name, f"[{err.code}] {err.message}", step, it, op, err.code, err.step)
+        try:
+            return validate(model, header), arrays
+        except FrameError as err:
+            raise SolverFailure(self.name, f"reply does not follow the protocol: {err}", step, it, op, "schema") from None
 
     def request(self, msg: m.Request, arrays=None, model: type[m.Reply] = m.EmptyReply, timeout_s: float | None = None,
                 step: int | None = None, it: int | None = None):
@@ -174,7 +216,32 @@ class ZmqEndpoint:
         except SolverFailure:
             pass
 
+    def open_control_shm(self) -> bool:
+        """Capability ``control-shm``: move this session's per-step requests (:data:`CHANNEL_OPS`) to a
+        shared-memory channel the solver creates. True when attached; False when the solver is not
+        on this host (its segment is not here) or does not offer it: the socket carries everything."""
+        from pdfe.protocols.shm_control import ShmControlChannel
+        from pdfe.protocols.shm_link import ShmUnavailable
+
+        if "control-shm" not in self.capabilities or self.control is not None:
+            return self.control is not None
+        rep, _ = self.request(m.ControlShmRequest(**self._s()), model=m.ControlShmReply)
+        try:
+            ch = ShmControlChannel.attach(rep.endpoint)
+        except (PeerFailure, ShmUnavailable, ValueError):
+            return False  # another host (no such segment here), or not a channel of this user: stay on the socket
+        if ch.capacity_bytes != rep.capacity_bytes or (self.process is not None and ch.creator_pid != self.process.pid):
+            ch.close()
+            raise SolverFailure(self.name, f"control channel {rep.endpoint!r} is not the one its reply describes "
+                                f"({ch.capacity_bytes} B, pid {ch.creator_pid})", op="control_shm", code="schema")
+        ch.set_timeout(self.timeout_s)
+        self.control = ch
+        return True
+
     def close(self) -> None:
+        if self.control is not None:
+            self.control.close()
+            self.control = None
         self.sock.close(0)
 
     # -- lifecycle -------------------------------------------------------------------------------

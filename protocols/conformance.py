@@ -155,7 +155,7 @@ def _handshake(rep: Report, a: Client, st: dict) -> None:
         assert info.step_index == 0, f"the solver is at step {info.step_index}: give a fresh one"
         ins, outs = info.layer_names("input"), info.layer_names("output")
         assert ins and outs, f"a Schwarz solver needs input and output layers, it has {sorted(info.layers)}"
-        unknown = set(rv.capabilities) - {"advance-commit", "checkpoint", "state", "peer-explicit", "peer-shm"}
+        unknown = set(rv.capabilities) - {"advance-commit", "checkpoint", "state", "peer-explicit", "peer-shm", "control-shm"}
         assert not unknown, f"unknown capabilities {unknown}"
         a.session, st["info"], st["caps"], st["in"], st["out"] = rv.session, info, set(rv.capabilities), ins, outs
         return f"{info.kind} {info.name!r}: {info.n_nodes} nodes, dim {info.dim}, layers {sorted(info.layers)}, capabilities {sorted(rv.capabilities)}"

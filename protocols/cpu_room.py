@@ -11,7 +11,7 @@ CPU, the reader included), read with one ``pread`` (about 1.5 us).
 While one solver waits for its peer's frame the peer is computing it, so the two of them account
 for two runnable tasks (one when the peer is asleep on this side's frame). The others are what is
 left: ``others = nr_running - 1 - (peer awake)``. There is room for both solvers to spin when
-``others <= cpus - 2`` (``cpus``: the CPUs this process may run on). A moving average of that
+``others <= cpus - need`` (``cpus``: the CPUs this process may run on; ``need`` = 2 for the two solvers of the direct path, 3 for a solver of a relayed run beside the manager and the other solver). A moving average of that
 test over samples (weight 1/8) makes :attr:`crowded` true once room was missing at 6 samples
 in a row (or at most of the recent ones): a kernel thread, or the manager and the ZeroMQ I/O
 threads busy for a moment at a chunk boundary, do not stop the spinning (with weight 1/4, three
@@ -34,7 +34,9 @@ import os
 
 
 class CpuRoom:
-    """Samples ``nr_running`` and keeps the verdict: is there room for two busy-waiting solvers?"""
+    """Samples ``nr_running`` and keeps the verdict: is there room for two busy-waiting solvers
+    (``need`` = 2; 3 for a solver of a relayed run, which also leaves one to the manager and one to
+    the other solver)?"""
 
     #: weight of the newest sample in the moving average
     WEIGHT = 0.125
@@ -42,11 +44,12 @@ class CpuRoom:
     #: valid values of PDFE_SHM_SPIN
     MODES = ("auto", "always", "never")
 
-    def __init__(self, cpus: int | None = None, path: str = "/proc/loadavg", mode: str | None = None):
+    def __init__(self, cpus: int | None = None, path: str = "/proc/loadavg", mode: str | None = None, need: int = 2):
         mode = (os.environ.get("PDFE_SHM_SPIN", "auto") if mode is None else mode).strip().lower() or "auto"
         if mode not in self.MODES:
             raise ValueError(f"PDFE_SHM_SPIN={mode!r} is not valid; valid: {', '.join(self.MODES)}")
         self.mode = mode
+        self.need = int(need)  # CPUs the busy parties need: 2 solvers, or 3 with the relaying manager
         if cpus is None:
             try:
                 cpus = len(os.sched_getaffinity(0))
@@ -91,7 +94,7 @@ class CpuRoom:
         if n is None:
             return self.crowded
         others = n - 1 - (1 if peer_awake else 0)
-        missing = others > self.cpus - 2
+        missing = others > self.cpus - self.need
         self.samples += 1
         self.crowded_samples += missing
         self._missing += self.WEIGHT * (float(missing) - self._missing)

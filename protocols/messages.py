@@ -196,16 +196,27 @@ class RunRequest(SessionRequest):
     peer_timeout_s: float | None = _f("this run's wait bound for the peer's frame (s); default: peer_setup's", default=None, gt=0, le=PEER_TIMEOUT_MAX_S)
 
 
+class ControlShmRequest(SessionRequest):
+    """Capability ``control-shm``: open a shared-memory control channel for this session (section 11).
+
+    The solver creates it and replies with its endpoint; the client attaches to it. From then on
+    the client may send any request of this session through the channel (one in flight, as on the
+    socket) or through the socket; each reply goes back the way its request came."""
+
+    op: Literal["control_shm"] = "control_shm"
+
+
 REQUESTS: dict[str, type[Request]] = {
     m.model_fields["op"].default: m
     for m in (
         HelloRequest, ByeRequest, AdvanceRequest, CommitRequest, RollbackRequest, CheckpointRequest, RestoreRequest,
         StateGetRequest, StateSetRequest, FieldsRequest, EnergiesRequest, HistoryRequest, ShutdownRequest,
-        PeerBindRequest, PeerConnectRequest, PeerSetupRequest, RunRequest,
+        PeerBindRequest, PeerConnectRequest, PeerSetupRequest, RunRequest, ControlShmRequest,
     )
 }
 #: ops that change the solver's state (refused to observers and to clients without the session)
-MUTATING = frozenset({"advance", "commit", "rollback", "checkpoint", "restore", "state_set", "run", "peer_bind", "peer_connect", "peer_setup", "shutdown"})
+MUTATING = frozenset({"advance", "commit", "rollback", "checkpoint", "restore", "state_set", "run", "peer_bind", "peer_connect", "peer_setup",
+                      "shutdown", "control_shm"})
 #: ops whose reply is cached per session, so a retried request is never executed twice
 CACHED = frozenset({"advance", "commit", "rollback", "checkpoint", "restore", "state_set", "run"})
 
@@ -292,6 +303,13 @@ class PeerBindReply(Reply):
     public_key: str = _f("the solver's CURVE public key for the PAIR socket (Z85); '' without CURVE")
 
 
+class ControlShmReply(Reply):
+    """Where the session's shared-memory control channel is, and how large its slots are."""
+
+    endpoint: str = _f("shm://pdfe-<16 hex digits>: the segment to attach (section 11)", min_length=6, max_length=MAX_NAME)
+    capacity_bytes: int = _f("bytes a slot holds (a message's words: frame count, frame sizes, frames padded to 8 B)", ge=8)
+
+
 class RunReply(Reply):
     """Arrays: the history rows of the steps committed by this run (``history/step`` ... ``history/strain``)."""
 
@@ -322,6 +340,7 @@ REPLIES: dict[str, type[Reply]] = {
     "checkpoint": StepReply, "restore": StepReply, "state_get": StateReply, "state_set": StepReply,
     "fields": FieldsReply, "energies": EnergiesReply, "history": HistoryReply, "shutdown": EmptyReply,
     "peer_bind": PeerBindReply, "peer_connect": EmptyReply, "peer_setup": EmptyReply, "run": RunReply,
+    "control_shm": ControlShmReply,
 }
 
 ERROR_CODES: dict[str, str] = {

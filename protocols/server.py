@@ -153,7 +153,8 @@ class SolverServer:
         self.info = solver.describe()
         self.caps = sorted({"advance-commit"} | (capabilities(solver) & {CAP_CHECKPOINT, CAP_STATE})
                            | ({"peer-explicit"} if self.info.explicit_interface else set())
-                           | ({"peer-shm"} if self.info.explicit_interface and _shm_available() else set()))
+                           | ({"peer-shm"} if self.info.explicit_interface and _shm_available() else set())
+                           | ({"control-shm"} if _shm_available() else set()))
         self.shm_capacity_max = shm_capacity_max(self.info) if "peer-shm" in self.caps else 0
         self.keys = keys
         self.allow_observers = allow_observers
@@ -181,6 +182,11 @@ class SolverServer:
         self.session: Session | None = None
         self.observers: dict[str, Session] = {}
         self.peer: PeerLinkBase | None = None
+        self.control = None  # the session's shared-memory control channel (capability control-shm), once opened
+        self._control_ident = b""
+        self._control_fds: list[int] = []  # its descriptors in the poller
+        self._poller = zmq.Poller()
+        self._poller.register(self.sock, zmq.POLLIN)
         self._checkpoint_step: int | None = None
         self._ops = {op: getattr(self, f"_op_{op}") for op in m.REQUESTS if op != "hello"}
         self._stop = False
@@ -201,8 +207,15 @@ class SolverServer:
         """Handle requests until stopped (shutdown, SIGTERM via the caller's handler, parent gone)."""
         try:
             while not self._stop:
-                try:  # a blocking receive bounded by RCVTIMEO: a request wakes it without a poll first
-                    frames = self.sock.recv_multipart(copy=False)
+                if self.control is not None:
+                    if self._wait_control():
+                        self._serve_control()
+                        continue
+                    flags = zmq.NOBLOCK  # the wait above returned: the socket has a request, or a slice passed
+                else:
+                    flags = 0  # a blocking receive bounded by RCVTIMEO: a request wakes it without a poll first
+                try:
+                    frames = self.sock.recv_multipart(flags, copy=False)
                 except zmq.Again:
                     if self.parent_pid is not None and os.getppid() != self.parent_pid:
                         log.warning("parent %d is gone: exiting", self.parent_pid)
@@ -216,11 +229,88 @@ class SolverServer:
                     send_frames(self.sock, [ident, *reply])
                 except zmq.Again:
                     log.warning("reply to a client that no longer reads was dropped")
+                self._end_orphan_control()
         finally:
             self.close()
 
+    # -- the control channel (capability control-shm) -----------------------------------------
+    def _wait_control(self) -> bool:
+        """Wait one slice for a request on the channel or on the socket; True when the channel has one."""
+        ch = self.control
+        if not ch.connected:  # created, not attached yet: wait on the socket and the channel's listening socket
+            listen = ch.listen_fileno()
+            if listen in dict(self._poller.poll(250)) and ch.accept_peer(0.0):
+                self._poller.unregister(listen)
+                self._control_fds = [ch.fileno()]
+                self._poller.register(ch.fileno(), zmq.POLLIN)
+            return False
+        try:
+            return ch.wait(-1, 0.25, self._poller)
+        except PeerFailure as err:
+            log.info("control channel closed: %s", err)
+            self._close_control()
+            return False
+
+    def _serve_control(self) -> None:
+        """Answer the channel's request through the channel, as the socket would."""
+        ch = self.control
+        try:
+            msg_id, frames = ch.take(-1)
+        except PeerFailure as err:
+            log.warning("control channel: %s", err)
+            self._close_control()
+            return
+        reply = self._handle(self._control_ident, frames, channel=True)
+        if not ch.fits(reply):
+            rid = msg_id if 0 <= msg_id <= m.MAX_INDEX else -1
+            reply = self._error(rid, "too_large", f"the reply of {sum(len(f) for f in reply)} B does not fit the control channel's "
+                                f"{ch.capacity_bytes} B slot: send this request over the socket")
+        try:
+            ch.write(reply, msg_id)
+        except PeerFailure as err:
+            log.warning("control channel: the client took no reply: %s", err)
+            self._close_control()
+        self._end_orphan_control()
+
+    def _end_orphan_control(self) -> None:
+        """Close the control channel once its session has ended (bye, either way)."""
+        if self.control is not None and (self.session is None or self.session.identity != self._control_ident):
+            self._close_control()
+
+    def _close_control(self) -> None:
+        ch, self.control = self.control, None
+        if ch is None:
+            return
+        for fd in self._control_fds:
+            try:
+                self._poller.unregister(fd)
+            except KeyError:
+                pass
+        self._control_fds = []
+        ch.close()
+
+    def _op_control_shm(self, req: m.ControlShmRequest, arrays, sess) -> list:
+        """Capability control-shm: create this session's channel ``pdfe-<random hex>`` (a new one replaces the old)."""
+        from pdfe.protocols.cpu_room import CpuRoom
+        from pdfe.protocols.shm_control import ShmControlChannel, slot_bytes_for
+        from pdfe.protocols.shm_link import ShmUnavailable
+
+        if "control-shm" not in self.caps:
+            raise _Fail("unsupported", "this solver does not offer capability 'control-shm' (needs Linux with a memory fence)")
+        self._close_control()
+        try:
+            # a relayed run keeps the manager and the other solver busy too: this side spins only with a CPU for each of three
+            ch = ShmControlChannel.create_channel(slot_bytes_for(self.info), spin_grow_s=0.0, room=CpuRoom(need=3))
+        except (OSError, ShmUnavailable) as err:
+            raise _Fail("unsupported", f"control_shm: no shared-memory channel here: {err}") from None
+        self._control_fds = [ch.listen_fileno()]
+        self._poller.register(self._control_fds[0], zmq.POLLIN)
+        self.control, self._control_ident = ch, sess.identity
+        return encode(m.ControlShmReply(id=req.id, endpoint=ch.endpoint, capacity_bytes=ch.capacity_bytes))
+
     def close(self) -> None:
         """Close sockets, stop the authenticator, remove the private directory."""
+        self._close_control()
         if self.peer is not None:
             self.peer.close()
             self.peer = None
@@ -239,7 +329,7 @@ class SolverServer:
     def _error(self, req_id: int, code: str, message: str) -> list:
         return encode(m.ErrorReply(id=max(req_id, -1), code=code, message=message[: m.MAX_TEXT], step=self.committed))
 
-    def _handle(self, ident: bytes, body: list) -> list:
+    def _handle(self, ident: bytes, body: list, channel: bool = False) -> list:
         req_id = -1
         op = "?"
         try:
@@ -250,6 +340,8 @@ class SolverServer:
             if model is None:
                 raise _Fail("unknown_op", f"unknown op {str(op)[:40]!r}; valid ops: {', '.join(sorted(m.REQUESTS))}")
             req = validate(model, header, req_id)
+            if req.op in ("hello", "control_shm") and channel:
+                raise _Fail("call_order", f"{req.op!r} goes over the socket, not through the control channel")
             if req.op == "hello":
                 return self._op_hello(ident, req)
             sess = self._session_of(ident, req)
@@ -324,7 +416,7 @@ class SolverServer:
             self.observers.pop(sess.token, None)
         else:
             self.session = None
-            log.info("session of %r ended", sess.client)
+            log.info("session of %r ended", sess.client)  # its control channel closes after this reply
         return encode(m.EmptyReply(id=req.id))
 
     def _op_shutdown(self, req, arrays, sess: Session) -> list:

@@ -250,15 +250,15 @@ def _tracker(register: bool, name: str) -> None:
     (resource_tracker.register if register else resource_tracker.unregister)("/" + name, "shared_memory")
 
 
-class ShmPeerLink(PeerLinkBase):
-    """The direct data path of one solver through shared memory: :class:`~pdfe.protocols.peer.PeerLink`'s
-    interface (``configure``, ``set_timeout``, ``send``, ``recv``, ``peer_rows``, ``peer_history``,
-    ``drive``, ``close``) over the segment described in the module docstring.
+class ShmDuplex:
+    """Two one-way channels of slots in one shared-memory segment, and the wake-up socket between
+    its two processes: the layout, the handshake, the fences and the waiting of the module
+    docstring, whatever the slots carry. :class:`ShmPeerLink` puts peer frames (float64) in them,
+    :class:`~pdfe.protocols.shm_control.ShmControlChannel` protocol messages (bytes).
 
     :meth:`create` on the binding side (endpoint ``shm://pdfe-<hex>``), :meth:`attach` on the
-    other. ``wait`` accumulates the seconds spent in receive; ``stats`` counts frames found at
-    once, spins that caught a frame or failed, sleeps, wake-ups sent, lost wake-ups and waits that
-    did not spin because the machine was crowded (the server reports them in ``RunReply.link_counts``).
+    other. ``stats`` counts messages found at once, spins that caught one or failed, sleeps,
+    wake-ups sent, lost wake-ups and waits that did not spin because the machine was crowded.
     """
 
     transport = "shm"
@@ -266,9 +266,12 @@ class ShmPeerLink(PeerLinkBase):
     #: a wait samples the machine's runnable tasks every this many waits
     SAMPLE_EVERY = 16
 
+    #: what the error messages call the number a wait is for
+    _unit = "step"
+
     def __init__(self, seg: _Segment, creator: bool, fence: str | None = None, spin_max_s: float = 1e-3, sleep_slice_s: float = 0.1,
                  room: CpuRoom | None = None, spin_grow_s: float = 0.05):
-        super().__init__()
+        self.timeout_s = getattr(self, "timeout_s", 5.0)  # PeerLinkBase sets it first in a peer link
         self._seg = seg
         self.creator = creator
         self.fence_backend, self._rel, self._acq, self._full = make_fences(fence)
@@ -318,7 +321,7 @@ class ShmPeerLink(PeerLinkBase):
 
     # -- construction --------------------------------------------------------------------------
     @classmethod
-    def create(cls, capacity: int, nslots: int = NSLOTS, **kw) -> ShmPeerLink:
+    def create(cls, capacity: int, nslots: int = NSLOTS, **kw):
         """Create a segment whose slots hold ``capacity`` float64 values (a frame's values and row)
         and listen for the attacher's wake-up connection; endpoint ``shm://pdfe-<16 hex>``."""
         if not (1 <= nslots <= 64 and 1 <= capacity <= MAX_CAPACITY):
@@ -345,7 +348,7 @@ class ShmPeerLink(PeerLinkBase):
         return link
 
     @classmethod
-    def attach(cls, endpoint: str, **kw) -> ShmPeerLink:
+    def attach(cls, endpoint: str, **kw):
         """Attach to the segment of ``endpoint`` (``shm://pdfe-<16 hex>``, nothing else) and connect its wake-up socket.
 
         Raises ValueError for any other endpoint, :class:`PeerFailure` ``peer_gone`` when the
@@ -386,11 +389,6 @@ class ShmPeerLink(PeerLinkBase):
         link._set_sock(s)
         return link
 
-    def _check_sizes(self, frame_out: int, frame_in: int) -> None:
-        if max(frame_out, frame_in) - 1 > self.capacity:
-            raise ValueError(f"frames of {frame_out - 1} and {frame_in - 1} values (layer values + history row) do not fit "
-                             f"the link's slots of {self.capacity} values")
-
     def _set_sock(self, s: socket.socket) -> None:
         # blocking reads bounded by SO_RCVTIMEO: a wake-up costs one recv() system call (no poll first)
         s.setblocking(True)
@@ -426,9 +424,9 @@ class ShmPeerLink(PeerLinkBase):
         if self._sock is not None:
             return
         if self._closed:
-            raise PeerFailure("peer_gone", f"the shared-memory link is closed (step {step})")
+            raise PeerFailure("peer_gone", f"the shared-memory link is closed ({self._unit} {step})")
         if not self.accept_peer(self.timeout_s):
-            raise PeerFailure("peer_timeout", f"no peer attached to shared-memory link {self.name!r} within {self.timeout_s:g} s (step {step})")
+            raise PeerFailure("peer_timeout", f"no peer attached to shared-memory link {self.name!r} within {self.timeout_s:g} s ({self._unit} {step})")
 
     def unlink(self) -> None:
         """Remove the segment's name (creator only; the mappings stay valid). Idempotent."""
@@ -438,79 +436,6 @@ class ShmPeerLink(PeerLinkBase):
             _tracker(False, self.name)
             if self._finalizer is not None:
                 self._finalizer.detach()
-
-    # -- data path -------------------------------------------------------------------------------
-    def configure(self, shape_out: tuple[int, int], shape_in: tuple[int, int], own_probes: int, peer_probes: int, timeout_s: float) -> None:
-        super().configure(shape_out, shape_in, own_probes, peer_probes, timeout_s)
-        n_out, n_row = self._n_out, self._buf.size - 1 - self._n_out
-        # views of every slot for frames of the configured sizes: a step's frame is written and read without slicing
-        self._out_vals = [sl[:n_out] for sl in self._out_slots]
-        self._out_rows = [sl[n_out:n_out + n_row] for sl in self._out_slots]
-        self._in_views = [sl[: self._n_frame_in - 1] for sl in self._in_slots]
-        self._frame_in = np.empty(self._n_frame_in)
-        self._n_payload_out = n_out + n_row
-
-    def send(self, step: int, values: np.ndarray, row: np.ndarray) -> None:
-        """Write this step's values (m) and the last committed row straight into the channel's next
-        slot (no intermediate frame: this transport replaces the base class's ``send``, not
-        ``_send_frame``), publish it, and wake the reader if it sleeps."""
-        if self._out_vals is None:
-            raise RuntimeError("ShmPeerLink.send before configure(): the frame sizes are not known")
-        self._ensure_connected(step)
-        w = self._w
-        k = self._sent + 1
-        if w[self._out + _ACK] < k - self.nslots:
-            self._await_ack(k, step)
-            self._acq()
-        j = (k - 1) % self.nslots
-        s0 = self._out_s0[j]
-        w[s0 + 1] = step
-        w[s0 + 2] = self._n_payload_out
-        self._out_vals[j][:] = np.asarray(values).reshape(-1)
-        self._out_rows[j][:] = row
-        self._rel()
-        w[s0] = k  # publish
-        self._sent = k
-        self._full()
-        if w[self._out + _SLEEP]:
-            self.stats["wakeups_sent"] += 1
-            try:
-                self._sock.send(b"\x01", _WAKE_FLAGS)
-            except BlockingIOError:
-                pass  # the reader has unread wake-up bytes: it wakes anyway
-            except OSError:
-                self._peer_eof = True  # the reader is gone; its next receive says so
-
-    def _recv_frame(self, step: int) -> np.ndarray:
-        """The channel's next frame, copied into this side's buffer as ``[step, payload...]``."""
-        self._ensure_connected(step)
-        w = self._w
-        k = self._got + 1
-        j = (k - 1) % self.nslots
-        s0 = self._in_s0[j]
-        if w[s0] != k:
-            self._wait_for(s0, k, step)
-        else:
-            self.stats["fast"] += 1
-        self._acq()
-        got_step, n = w[s0 + 1], w[s0 + 2]
-        if not 0 <= n <= self.capacity:
-            raise PeerFailure("peer_error", f"peer frame for step {got_step} claims {n} values; the link's slots hold {self.capacity} (expected step {step})")
-        if n == self._n_frame_in - 1:  # the configured size: preset views
-            buf = self._frame_in
-            buf[0] = got_step
-            np.copyto(buf[1:], self._in_views[j])
-        else:  # any other count within the slot: copied, then refused by the length check
-            buf = self._inbuf[: 1 + n]
-            buf[0] = got_step
-            np.copyto(buf[1:], self._in_slots[j][:n])
-        self._acq()
-        if w[s0] != k:  # overwritten while being read: the writer ignored our ack
-            raise PeerFailure("peer_error", f"peer frame {k} was overwritten while being read at step {step}")
-        self._rel()
-        w[self._in + _ACK] = k
-        self._got = k
-        return buf
 
     # -- waiting ---------------------------------------------------------------------------------
     def _wait_for(self, s0: int, k: int, step: int) -> None:
@@ -528,30 +453,39 @@ class ShmPeerLink(PeerLinkBase):
         both sides to sleep, where each wake-up delays the other's frame past the next spin: they
         never spin again.
         """
+        t0 = time.perf_counter_ns()
+        if not self._spin(s0, k, t0):
+            self._sleep_until(s0, k, step)
+        self._wait_ema_ns += 0.125 * (time.perf_counter_ns() - t0 - self._wait_ema_ns)
+
+    def _spin(self, s0: int, k: int, t0: int, peer_awake: bool | None = None) -> bool:
+        """Spin on seq == k for this wait's budget (from ``t0``, ns; see :meth:`_wait_for`); True if it came.
+        ``peer_awake``: whether the peer counts as running for the machine's verdict (None: unless it
+        said it sleeps)."""
         if self._waits % self.SAMPLE_EVERY == 0:
-            self._crowded = self.room.sample(peer_awake=not self._w[self._out + _SLEEP])
+            awake = not self._w[self._out + _SLEEP] if peer_awake is None else peer_awake
+            self._crowded = self.room.sample(peer_awake=awake)
         self._waits += 1
-        clock = time.perf_counter_ns
-        t0 = clock()
         if self._crowded:
             self.stats["crowded_waits"] += 1
-        elif self.spin_max_ns > 0:
-            w = self._w
-            budget = self.spin_max_ns
-            if self.spin_grow_ns > budget:
-                budget = min(self.spin_grow_ns, max(budget, int(2 * self._wait_ema_ns)))
-            end = t0 + budget
-            while True:
-                for _ in range(16):
-                    if w[s0] == k:
-                        self.stats["spin_ok"] += 1
-                        self._wait_ema_ns += 0.125 * (clock() - t0 - self._wait_ema_ns)
-                        return
-                if clock() > end:
-                    break
-            self.stats["spin_fail"] += 1
-        self._sleep_until(s0, k, step)
-        self._wait_ema_ns += 0.125 * (clock() - t0 - self._wait_ema_ns)
+            return False
+        if self.spin_max_ns <= 0:
+            return False
+        clock = time.perf_counter_ns
+        w = self._w
+        budget = self.spin_max_ns
+        if self.spin_grow_ns > budget:
+            budget = min(self.spin_grow_ns, max(budget, int(2 * self._wait_ema_ns)))
+        end = t0 + budget
+        while True:
+            for _ in range(16):
+                if w[s0] == k:
+                    self.stats["spin_ok"] += 1
+                    return True
+            if clock() > end:
+                break
+        self.stats["spin_fail"] += 1
+        return False
 
     def _sleep_until(self, s0: int, k: int, step: int) -> None:
         w = self._w
@@ -568,7 +502,7 @@ class ShmPeerLink(PeerLinkBase):
                 self._raise_gone(step)
             if deadline - time.monotonic() <= 0:
                 w[sleep_at] = 0
-                raise PeerFailure("peer_timeout", f"peer sent nothing for {self.timeout_s:g} s at step {step}")
+                raise PeerFailure("peer_timeout", f"peer sent nothing for {self.timeout_s:g} s at {self._unit} {step}")
             self.stats["sleeps"] += 1
             woke = True
             try:
@@ -594,7 +528,17 @@ class ShmPeerLink(PeerLinkBase):
                 if self._peer_eof:
                     self._raise_gone(step)
             if time.monotonic() > deadline:
-                raise PeerFailure("peer_timeout", f"peer read nothing for {self.timeout_s:g} s: cannot send step {step}")
+                raise PeerFailure("peer_timeout", f"peer read nothing for {self.timeout_s:g} s: cannot send {self._unit} {step}")
+
+    def _wake(self) -> None:
+        """Send the reader, who said it sleeps, one wake-up byte."""
+        self.stats["wakeups_sent"] += 1
+        try:
+            self._sock.send(b"\x01", _WAKE_FLAGS)
+        except BlockingIOError:
+            pass  # the reader has unread wake-up bytes: it wakes anyway
+        except OSError:
+            self._peer_eof = True  # the reader is gone; its next receive says so
 
     def _check_eof_nonblocking(self) -> None:
         try:
@@ -611,7 +555,7 @@ class ShmPeerLink(PeerLinkBase):
         clean = w[self._in + _CLOSED] == 1
         pid = w[5] if self.creator else w[4]
         what = f"peer (pid {pid}) closed the link after its step {w[self._in + _CLOSED + 1]}" if clean else f"peer process (pid {pid}) is gone"
-        raise PeerFailure("peer_gone", f"{what}: no data for step {step}")
+        raise PeerFailure("peer_gone", f"{what}: no data for {self._unit} {step}")
 
     # -- teardown --------------------------------------------------------------------------------
     def _release_views(self) -> None:
@@ -655,11 +599,97 @@ class ShmPeerLink(PeerLinkBase):
         except Exception:  # noqa: BLE001 - interpreter shutdown: best effort
             pass
 
-    def __enter__(self) -> ShmPeerLink:
+    def __enter__(self):
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+class ShmPeerLink(ShmDuplex, PeerLinkBase):
+    """The direct data path of one solver through shared memory: :class:`~pdfe.protocols.peer.PeerLink`'s
+    interface (``configure``, ``set_timeout``, ``send``, ``recv``, ``peer_rows``, ``peer_history``,
+    ``drive``, ``close``) over the segment described in the module docstring.
+
+    ``wait`` accumulates the seconds spent in receive; ``stats`` (:class:`ShmDuplex`) is what the
+    server reports in ``RunReply.link_counts``.
+    """
+
+    def __init__(self, seg: _Segment, creator: bool, **kw):
+        PeerLinkBase.__init__(self)
+        ShmDuplex.__init__(self, seg, creator, **kw)
+
+    def _check_sizes(self, frame_out: int, frame_in: int) -> None:
+        if max(frame_out, frame_in) - 1 > self.capacity:
+            raise ValueError(f"frames of {frame_out - 1} and {frame_in - 1} values (layer values + history row) do not fit "
+                             f"the link's slots of {self.capacity} values")
+
+    # -- data path -------------------------------------------------------------------------------
+    def configure(self, shape_out: tuple[int, int], shape_in: tuple[int, int], own_probes: int, peer_probes: int, timeout_s: float) -> None:
+        super().configure(shape_out, shape_in, own_probes, peer_probes, timeout_s)
+        n_out, n_row = self._n_out, self._buf.size - 1 - self._n_out
+        # views of every slot for frames of the configured sizes: a step's frame is written and read without slicing
+        self._out_vals = [sl[:n_out] for sl in self._out_slots]
+        self._out_rows = [sl[n_out:n_out + n_row] for sl in self._out_slots]
+        self._in_views = [sl[: self._n_frame_in - 1] for sl in self._in_slots]
+        self._frame_in = np.empty(self._n_frame_in)
+        self._n_payload_out = n_out + n_row
+
+    def send(self, step: int, values: np.ndarray, row: np.ndarray) -> None:
+        """Write this step's values (m) and the last committed row straight into the channel's next
+        slot (no intermediate frame: this transport replaces the base class's ``send``, not
+        ``_send_frame``), publish it, and wake the reader if it sleeps."""
+        if self._out_vals is None:
+            raise RuntimeError("ShmPeerLink.send before configure(): the frame sizes are not known")
+        self._ensure_connected(step)
+        w = self._w
+        k = self._sent + 1
+        if w[self._out + _ACK] < k - self.nslots:
+            self._await_ack(k, step)
+            self._acq()
+        j = (k - 1) % self.nslots
+        s0 = self._out_s0[j]
+        w[s0 + 1] = step
+        w[s0 + 2] = self._n_payload_out
+        self._out_vals[j][:] = np.asarray(values).reshape(-1)
+        self._out_rows[j][:] = row
+        self._rel()
+        w[s0] = k  # publish
+        self._sent = k
+        self._full()
+        if w[self._out + _SLEEP]:
+            self._wake()
+
+    def _recv_frame(self, step: int) -> np.ndarray:
+        """The channel's next frame, copied into this side's buffer as ``[step, payload...]``."""
+        self._ensure_connected(step)
+        w = self._w
+        k = self._got + 1
+        j = (k - 1) % self.nslots
+        s0 = self._in_s0[j]
+        if w[s0] != k:
+            self._wait_for(s0, k, step)
+        else:
+            self.stats["fast"] += 1
+        self._acq()
+        got_step, n = w[s0 + 1], w[s0 + 2]
+        if not 0 <= n <= self.capacity:
+            raise PeerFailure("peer_error", f"peer frame for step {got_step} claims {n} values; the link's slots hold {self.capacity} (expected step {step})")
+        if n == self._n_frame_in - 1:  # the configured size: preset views
+            buf = self._frame_in
+            buf[0] = got_step
+            np.copyto(buf[1:], self._in_views[j])
+        else:  # any other count within the slot: copied, then refused by the length check
+            buf = self._inbuf[: 1 + n]
+            buf[0] = got_step
+            np.copyto(buf[1:], self._in_slots[j][:n])
+        self._acq()
+        if w[s0] != k:  # overwritten while being read: the writer ignored our ack
+            raise PeerFailure("peer_error", f"peer frame {k} was overwritten while being read at step {step}")
+        self._rel()
+        w[self._in + _ACK] = k
+        self._got = k
+        return buf
 
 
 def _unlink_quietly(seg: _Segment) -> None:
