@@ -107,8 +107,9 @@ class ZmqEndpoint:
     def _channel_failure(self, err: PeerFailure, step, it, op) -> SolverFailure:
         """The SolverFailure of a control channel whose solver is gone (``peer_gone``) or took nothing in time."""
         if err.code == "peer_gone":
-            _await_exit(self, 1.0)  # its end closed as it died: let it finish exiting
-            return SolverFailure(self.name, self.alive() or f"closed its control channel: {err}", step, it, op, "died")
+            _await_exit(self, 0.5)  # its end closed as it died: let it finish exiting
+            dead = self.alive()
+            return SolverFailure(self.name, dead or f"closed its control channel: {err}", step, it, op, "died" if dead else "peer_gone")
         return SolverFailure(self.name, self.alive() or f"control channel: {err}", step, it, op, "died" if self.alive() else "timeout")
 
     def alive(self) -> str | None:

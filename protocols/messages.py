@@ -197,7 +197,7 @@ class RunRequest(SessionRequest):
 
 
 class ControlShmRequest(SessionRequest):
-    """Capability ``control-shm``: open a shared-memory control channel for this session (section 11).
+    """Capability ``control-shm``: open a shared-memory control channel for this session (section 10.2).
 
     The solver creates it and replies with its endpoint; the client attaches to it. From then on
     the client may send any request of this session through the channel (one in flight, as on the
@@ -306,7 +306,7 @@ class PeerBindReply(Reply):
 class ControlShmReply(Reply):
     """Where the session's shared-memory control channel is, and how large its slots are."""
 
-    endpoint: str = _f("shm://pdfe-<16 hex digits>: the segment to attach (section 11)", min_length=6, max_length=MAX_NAME)
+    endpoint: str = _f("shm://pdfe-<16 hex digits>: the segment to attach (section 10.2)", min_length=6, max_length=MAX_NAME)
     capacity_bytes: int = _f("bytes a slot holds (a message's words: frame count, frame sizes, frames padded to 8 B)", ge=8)
 
 

@@ -9,8 +9,8 @@ one wake-up byte on their Unix socket; the manager waits for the reply spinning 
 has a CPU for it and the solver, so one relayed request costs at most one wake-up (of the solver),
 none when the solver spins too (a machine with a CPU for each process).
 
-The segment is :class:`~pdfe.protocols.shm_link.ShmDuplex`'s (``docs/protocol.md`` sections 10
-and 11): one slot each way (requests, replies: strictly one in flight), its capacity in bytes
+The segment is :class:`~pdfe.protocols.shm_link.ShmDuplex`'s (``docs/protocol.md`` sections 10.1
+and 10.2, normative): one slot each way (requests, replies: strictly one in flight), its capacity in bytes
 a multiple of 8. A message in a slot is the multipart message of the ZeroMQ path, unchanged::
 
     slot header: seq, request id, payload words used, 0 x 5
@@ -18,7 +18,7 @@ a multiple of 8. A message in a slot is the multipart message of the ZeroMQ path
 
 so the solver decodes and validates it exactly as a ZeroMQ request (:func:`pdfe.protocols.wire.decode_header`),
 and the bytes are copied out of the slot before any of that. A request travels here only when it
-fits the slot; a reply that would not fit is replaced by an ``too_large`` error reply (the
+fits the slot; a reply that would not fit is replaced by a ``too_large`` error reply (the
 manager sends only the per-step requests here, whose replies the solver sized the slot for).
 Nothing is unpickled; every count read from the slot is checked against the slot's size first.
 """

@@ -59,13 +59,14 @@ def _failed_run(tmp_path, who: str, action: str, step: int, mode: str = "auto", 
     return str(err.value), m, r
 
 
-@pytest.mark.parametrize("who,step,mode", [("pd", 300, "auto"), ("pd", 12000, "auto"), ("fe", 12000, "auto"),
-                                           ("pd", 300, "relay"), ("fe", 700, "relay")])
-def test_a_killed_solver_ends_the_run_with_everything_committed_kept(tmp_path, faulty, who, step, mode):
+@pytest.mark.parametrize("who,step,mode,relay_link", [("pd", 300, "auto", "auto"), ("pd", 12000, "auto", "auto"), ("fe", 12000, "auto", "auto"),
+                                                      ("pd", 300, "relay", "shm"), ("fe", 700, "relay", "shm"), ("pd", 300, "relay", "zmq")])
+def test_a_killed_solver_ends_the_run_with_everything_committed_kept(tmp_path, faulty, who, step, mode, relay_link):
     faulty(f"{who}:die@{step}")
     if mode == "relay":  # the relayed path is slower per step: fault earlier, run shorter
         step = min(step, 700)
-    msg, m, r = _failed_run(tmp_path, who, "die", step, mode)
+    msg, m, r = _failed_run(tmp_path, who, "die", step, mode, relay_link=relay_link)
+    assert m["relay_link"] == (None if mode == "auto" else relay_link)
     # killed while committing `step`: it committed step - 1 (its last frame may still have been in ZeroMQ's queue)
     assert m["last_committed_step"] in (step - 1, step - 2)
     assert f"solver '{who}' at time step {m['last_committed_step'] + 1}, iteration 1 during '{'run' if mode == 'auto' else 'advance'}'" in msg
@@ -83,6 +84,7 @@ def test_a_failing_frozen_or_hung_solver_is_named(tmp_path, faulty, action, mode
     step = 3000 if mode == "auto" else 300
     faulty(f"pd:{action}@{step}")
     msg, m, _ = _failed_run(tmp_path, "pd", action, step, mode)
+    assert m["relay_link"] == ("shm" if mode == "relay" else None)  # 'auto': the relayed requests went through the control channel
     committed = m["last_committed_step"]
     assert committed == step - 1 if action == "error" else committed in (step - 1, step - 2)
     assert f"solver 'pd' at time step {committed + 1}" in msg

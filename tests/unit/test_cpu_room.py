@@ -92,3 +92,19 @@ def test_a_bad_pdfe_shm_spin_is_refused_naming_it(monkeypatch):
     monkeypatch.setenv("PDFE_SHM_SPIN", "sometimes")
     with pytest.raises(ValueError, match="PDFE_SHM_SPIN='sometimes' is not valid; valid: auto, always, never"):
         CpuRoom()
+
+
+def test_a_relayed_solver_needs_a_cpu_for_each_of_three(tmp_path):
+    """need=3 (a solver of a relayed run: itself, the manager, the other solver): never room on 2
+    CPUs, whatever runs; on 4 CPUs room while at most one more task than the manager runs."""
+    f2 = tmp_path / "loadavg2"
+    f2.write_text("0.50 0.40 0.30 2/123 4567\n")  # this solver and the manager: the other solver asleep
+    room2 = CpuRoom(cpus=2, path=str(f2), need=3)
+    verdicts = [room2.sample(peer_awake=True) for _ in range(_flip())]
+    assert verdicts[-1] and not verdicts[0] and room2.crowded_samples == room2.samples
+    f = tmp_path / "loadavg4"
+    f.write_text("0.50 0.40 0.30 3/123 4567\n")  # this solver, the manager and the other solver at work
+    room4 = CpuRoom(cpus=4, path=str(f), need=3)
+    assert not any(room4.sample(peer_awake=True) for _ in range(20))
+    f.write_text("0.50 0.40 0.30 4/123 4567\n")  # and one more program
+    assert [room4.sample(peer_awake=True) for _ in range(3 * _flip())][-1]

@@ -1,0 +1,135 @@
+"""The shared-memory control channel (capability control-shm, protocol section 10.2) between the
+manager and real solver processes: the relayed run through it is bitwise the socket's, what comes
+through it is checked before use, and a solver that dies behind it is reported at once."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pdfe.cases import load_case
+from pdfe.coupling_manager.api import run
+from pdfe.protocols import messages as m
+from pdfe.protocols.client import SolverFailure, ZmqEndpoint
+from pdfe.protocols.shm_link import _SLEEP, shm_available
+from pdfe.protocols.wire import decode_header, encode
+
+from test_protocol import SHORT, _serve, _stop
+
+pytestmark = pytest.mark.skipif(not shm_available(), reason="needs Linux shared memory with a memory fence")
+
+
+def test_the_relay_through_the_channel_is_bitwise_the_socket_s_and_the_in_process_run():
+    case = load_case("free_vibration", SHORT)
+    runs = {rl: run(case, "schwarz", mode="relay", relay_link=rl) for rl in ("shm", "zmq")}
+    inproc = run(case, "schwarz", mode="relay", transport="inproc")
+    assert runs["shm"].metrics["relay_link"] == "shm" and runs["zmq"].metrics["relay_link"] == "zmq"
+    assert inproc.metrics["relay_link"] == "inproc"
+    assert runs["shm"].metrics["iterations_mean"] >= 1.0
+    for name, want in inproc.arrays.items():
+        for rl, r in runs.items():
+            np.testing.assert_array_equal(r.arrays[name], want, err_msg=f"{name} over relay_link {rl}")
+
+
+#: case 1 as given (5,004 PD dofs): its fields (160 kB) do not fit a control slot (64 kB + layers)
+FULL = ["time.t_end=3e-4", "time.snapshot_times=[]", "metrics.tip_windows=[]"]
+
+
+def _session(tmp_path, kind: str = "pd"):
+    p, ep = _serve(tmp_path, kind, case=FULL)
+    client = ZmqEndpoint(ep, kind, process=p)
+    client.hello()
+    assert "control-shm" in client.capabilities
+    assert client.open_control_shm() and client.control.creator_pid == p.pid
+    return p, client
+
+
+def _advance_frames(client: ZmqEndpoint, step: int = 1, session: str | None = None) -> list:
+    info = client.info
+    ins = [n for n, li in info.layers.items() if li.role == "input"]
+    outs = [n for n, li in info.layers.items() if li.role == "output"]
+    req = m.AdvanceRequest(id=client._id(), session=session or client.session, step=step, iter=1, outputs=outs)
+    return req, encode(req, {ins[0]: np.zeros((len(info.layers[ins[0]].nodes), info.dim))})
+
+
+def _through_channel(client: ZmqEndpoint, frames: list, req_id: int) -> dict:
+    ch = client.control
+    ch.write(frames, req_id)
+    for _ in range(100):  # slices of 0.1 s: the solver answers within 10 s or the test fails
+        if ch.wait(req_id, 0.1, peer_busy=True):
+            return decode_header(ch.take(req_id)[1])[0]
+    raise AssertionError("no reply through the control channel within 10 s")
+
+
+def test_what_the_channel_refuses_and_where_the_other_requests_go(tmp_path):
+    p, client = _session(tmp_path)
+    try:
+        # the per-step requests go through the channel, bitwise as over the socket
+        client.advance_send(1, 1, {n: np.zeros((len(li.nodes), client.info.dim)) for n, li in client.info.layers.items() if li.role == "input"},
+                            [n for n, li in client.info.layers.items() if li.role == "output"])
+        assert client._via_channel
+        client.advance_recv(1, 1)
+        client.commit_send(1)
+        client.commit_recv(1)
+        sent = client.control.stats["messages"]
+        assert sent == 2
+        # hello and control_shm belong to the socket: refused through the channel, nothing changed
+        h = _through_channel(client, encode(m.HelloRequest(id=77, protocol_version=2, client="x")), 77)
+        assert h["ok"] is False and h["code"] == "call_order" and "over the socket" in h["message"]
+        h = _through_channel(client, encode(m.ControlShmRequest(id=78, session=client.session)), 78)
+        assert h["code"] == "call_order"
+        # a reply too large for the slot: a too_large error through the channel, and the socket still serves it
+        fields = client.fields()
+        assert sum(a.nbytes for a in fields.values()) > client.control.capacity_bytes
+        h = _through_channel(client, encode(m.FieldsRequest(id=79, session=client.session)), 79)
+        assert h["code"] == "too_large" and "over the socket" in h["message"]
+        # the ops with large replies never take the channel
+        before = client.control.stats["messages"]
+        assert {k: v.shape for k, v in client.fields().items()} == {k: v.shape for k, v in fields.items()}
+        assert client.control.stats["messages"] == before
+        # a request of the wrong session through the channel is refused as over the socket
+        req, frames = _advance_frames(client, step=2, session="f" * 32)
+        h = _through_channel(client, frames, req.id)
+        assert h["code"] == "busy"
+    finally:
+        client.close()
+        _stop(p)
+
+
+def test_a_malformed_message_closes_the_channel_not_the_solver(tmp_path):
+    p, client = _session(tmp_path)
+    try:
+        ch = client.control  # publish a message whose frame count overruns its words: the solver must not read it
+        w, s0, k = ch._w, ch._out_s0[0], ch._sent + 1
+        ch._out_words[0] = 10**6
+        w[s0 + 1], w[s0 + 2] = 123, 3
+        w[s0] = k
+        ch._sent = k
+        ch._full()
+        if w[ch._out + _SLEEP]:
+            ch._wake()
+        with pytest.raises(SolverFailure) as err:
+            client._waiting, client._via_channel = (123, "advance", 1, 1), True
+            client.recv(m.AdvanceReply, timeout_s=10.0)
+        assert err.value.code == "peer_gone" and "closed its control channel" in str(err.value)
+        assert p.poll() is None  # the solver lives, and the socket still serves the session
+        client.control.close()
+        client.control = None
+        assert client.fields()["u"].shape[0] == client.info.n_nodes
+    finally:
+        client.close()
+        _stop(p)
+
+
+def test_a_killed_solver_behind_the_channel_is_reported_at_once(tmp_path):
+    p, client = _session(tmp_path)
+    try:
+        p.kill()
+        p.wait(10)
+        with pytest.raises(SolverFailure) as err:
+            client.advance_send(1, 1, {}, [])
+            client.advance_recv(1, 1)
+        assert err.value.code == "died" and "killed by SIGKILL" in str(err.value)
+    finally:
+        client.close()
+        _stop(p)
