@@ -46,6 +46,11 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
         help="Schwarz peer mode: the solver-to-solver link ('auto': shared memory between solvers launched here, "
         "else ipc; TCP to solvers elsewhere)",
     )
+    p.add_argument(
+        "--relay-link", choices=("auto", "shm", "zmq"), default="auto",
+        help="Schwarz relay mode: how the per-step requests reach each solver ('auto': a shared-memory control channel "
+        "to each solver on this host offering control-shm, else its ZeroMQ socket)",
+    )
     p.set_defaults(func=_cmd_run)
 
 
@@ -69,7 +74,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     try:
         result = run(case, method, fe=args.fe_endpoint, pd=args.pd_endpoint, transport=args.transport, mode=args.schwarz_mode,
                      keys=args.keys, out=out, overwrite=overwrite, quiet=args.quiet, checkpoint_every=args.checkpoint_every, resume=resume,
-                     kinds={"fe": args.fe_kind, "pd": args.pd_kind}, peer_link=args.peer_link)
+                     kinds={"fe": args.fe_kind, "pd": args.pd_kind}, peer_link=args.peer_link, relay_link=args.relay_link)
     except RunFailed as err:
         print(f"pdfe run: run {'interrupted' if err.signum else 'failed'}: {err}", file=sys.stderr)
         return 128 + err.signum if err.signum else EXIT_RUN_FAILED
