@@ -398,6 +398,8 @@ def _optional(rep: Report, a: Client, st: dict, endpoint: str = "", ctx=None) ->
             assert all(np.array_equal(before[k], after[k]) for k in before), "state_set did not bring back the state"
             return f"{len(arr)} state arrays"
         rep.check("state_get and state_set", state)
+    if "control-shm" in st["caps"]:
+        rep.check("control channel: a request through shared memory, as over the socket", lambda: _control_channel(a))
     if "peer-explicit" in st["caps"]:
         def peer_refusals():
             h, _ = a.ask("run", step=3, n_steps=1)
@@ -415,6 +417,45 @@ def _optional(rep: Report, a: Client, st: dict, endpoint: str = "", ctx=None) ->
             return ""
         rep.check("direct path refuses foreign addresses", peer_refusals)
         rep.check("direct path: run two steps with the kit as the peer", lambda: _direct_path(a, st, endpoint, ctx))
+
+
+def _control_channel(a: Client) -> str:
+    """control_shm, attach (section 10.2), ``energies`` through the channel equals the socket's
+    reply, ``hello`` through it is refused with call_order; ``bye`` closes it (section 10.2)."""
+    from pdfe.protocols.peer import PeerFailure
+    from pdfe.protocols.shm_control import ShmControlChannel
+
+    h, _ = a.ask("control_shm")
+    assert h.get("ok"), f"control_shm: {h}"
+    assert h["capacity_bytes"] >= 8 and h["capacity_bytes"] % 8 == 0, f"capacity_bytes {h['capacity_bytes']} is not a positive multiple of 8"
+    try:
+        ch = ShmControlChannel.attach(h["endpoint"])
+    except PeerFailure as err:
+        if err.code == "peer_gone":
+            return f"not checked: no segment {h['endpoint']!r} on this host (the solver runs elsewhere)"
+        raise AssertionError(f"attach {h['endpoint']!r}: [{err.code}] {err}") from None
+    try:
+        assert ch.capacity_bytes == h["capacity_bytes"], f"the segment holds {ch.capacity_bytes} B a slot, the reply said {h['capacity_bytes']}"
+
+        def through(frames: list, req_id: int) -> dict:
+            ch.write(frames, req_id)
+            deadline = time.monotonic() + TIMEOUT_S
+            while not ch.wait(req_id, 0.1, peer_busy=True):
+                assert time.monotonic() < deadline, f"no reply through the control channel within {TIMEOUT_S:g} s"
+            got_id, frames = ch.take(req_id)
+            assert got_id == req_id, f"the reply's slot carries id {got_id}, the request's is {req_id}"
+            return decode_header(frames)[0]
+
+        over_socket, _ = a.ask("energies")
+        rid = next(a.ids)
+        got = through(encode(m.EnergiesRequest(id=rid, session=a.session)), rid)
+        assert got.get("ok") and got["id"] == rid and got["energies"] == over_socket["energies"], f"energies through the channel: {got}"
+        rid = next(a.ids)
+        got = through(encode(m.HelloRequest(id=rid, protocol_version=PROTOCOL_VERSION, client="pdfe-conformance")), rid)
+        _err(got, "call_order")
+    finally:
+        ch.close()
+    return f"{h['capacity_bytes']} B slots; energies equal; hello through it refused"
 
 
 def _direct_path(a: Client, st: dict, endpoint: str, ctx) -> str:

@@ -48,7 +48,7 @@ def message_words(frames: list) -> int:
 
 class ShmControlChannel(ShmDuplex):
     """One solver's control channel: the solver :meth:`create` s it (``capacity`` float64 words a
-    slot, see :func:`slot_words_for`), the manager :meth:`attach` es to it. :meth:`write` puts a
+    slot, see :func:`slot_bytes_for`), the manager :meth:`attach` es to it. :meth:`write` puts a
     message in this side's slot, :meth:`wait` waits (spin, then at most one sleep slice) until
     the other side's next message is there, :meth:`take` copies it out."""
 
@@ -62,7 +62,6 @@ class ShmControlChannel(ShmDuplex):
         self._out_bytes = self._out_slots[0].view(np.uint8)
         self._out_words = self._out_slots[0].view(np.int64)
         self._in_bytes = self._in_slots[0].view(np.uint8)
-        self._in_words = self._in_slots[0].view(np.int64)
         self.stats["messages"] = 0
 
     @classmethod
@@ -93,7 +92,7 @@ class ShmControlChannel(ShmDuplex):
 
     # -- writing -----------------------------------------------------------------------------------
     def write(self, frames: list, req_id: int) -> None:
-        """Put ``frames`` (bytes-like) in this side's slot as message ``req_id``, publish it and wake
+        """Put ``frames`` (bytes-like, 1-byte items: what :func:`~pdfe.protocols.wire.encode` makes) in this side's slot as message ``req_id``, publish it and wake
         the reader if it sleeps. ValueError if it does not fit (check :meth:`fits` first);
         PeerFailure if the reader did not take the previous message within the timeout or is gone."""
         if not self.fits(frames):
@@ -113,7 +112,10 @@ class ShmControlChannel(ShmDuplex):
             words[1 + i] = size
             if size:
                 u8[off:off + size] = np.frombuffer(f, dtype=np.uint8)
-            off += _pad8(size)
+            padded = _pad8(size)
+            if padded > size:
+                u8[off + size:off + padded] = 0
+            off += padded
         s0 = self._out_s0[0]
         w[s0 + 1] = req_id
         w[s0 + 2] = off // 8
@@ -126,10 +128,6 @@ class ShmControlChannel(ShmDuplex):
             self._wake()
 
     # -- reading -----------------------------------------------------------------------------------
-    def ready(self) -> bool:
-        """True when the other side's next message is in its slot."""
-        return self._sock is not None and self._w[self._in_s0[0]] == self._got + 1
-
     def wait(self, what: int, slice_s: float, poller=None, peer_busy: bool = False) -> bool:
         """Wait for the other side's next message: spin for the budget (as the peer link does), then
         sleep at most ``slice_s`` on the wake-up socket, or on ``poller`` (a ``zmq.Poller`` holding
@@ -172,7 +170,7 @@ class ShmControlChannel(ShmDuplex):
         return False
 
     def take(self, what: int) -> tuple[int, list[memoryview]]:
-        """(message id, frames) of the other side's next message (after :meth:`wait` or :meth:`ready`),
+        """(message id, frames) of the other side's next message (after :meth:`wait` said it is there),
         copied out of the slot; PeerFailure ``peer_error`` when its counts do not fit the slot."""
         w = self._w
         s0, k = self._in_s0[0], self._got + 1

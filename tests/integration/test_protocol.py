@@ -78,7 +78,8 @@ def test_the_builtin_solvers_pass_the_conformance_kit(tmp_path):
         try:
             rep = run_checks(ep, case=load_case("free_vibration", SHORT))
             assert rep.ok, rep.table()
-            assert len(rep.rows) == 20  # the layout and the direct-path run included
+            assert len(rep.rows) == 21  # the layout, the control channel and the direct-path run included
+            assert [d for c, ok, d in rep.rows if c.startswith("control channel")][0].endswith("hello through it refused")
         finally:
             err = _stop(p)
         assert "Traceback" not in err  # clients' errors cost one log line each, never a traceback
