@@ -12,6 +12,8 @@ The Schwarz loop is written once against :class:`Endpoint`: ``hello``, ``advance
 
 from __future__ import annotations
 
+import os
+
 from typing import Protocol
 
 import numpy as np
@@ -177,6 +179,9 @@ def open_relay_links(eps: tuple[Endpoint, ...], local: bool, want: str = "auto")
             why = "to offer capability 'control-shm'" if "control-shm" not in ep.capabilities else "to run on this host"
             raise ValueError(f"relay_link 'shm' needs solver {ep.name!r} {why}")
         got.append("shm" if ok else "zmq")
+    if all(g == "shm" for g in got) and len(eps) == 2 and os.environ.get("PDFE_PREWAKE", "1") != "0":  # each pre-wakes the other: it is asked next
+        eps[0].pair_with(eps[1])
+        eps[1].pair_with(eps[0])
     return got[0] if len(set(got)) == 1 else ",".join(f"{ep.name}:{g}" for ep, g in zip(eps, got))
 
 

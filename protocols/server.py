@@ -97,7 +97,7 @@ class Session:
     token: str
     observer: bool
     client: str
-    cache_key: bytes | None = None
+    cache_req: tuple[dict, dict] | None = None  # the last cached op's request: its header without the id, its arrays
     cache_reply: list | None = None
 
 
@@ -345,14 +345,12 @@ class SolverServer:
             if req.op == "hello":
                 return self._op_hello(ident, req)
             sess = self._session_of(ident, req)
-            key = None
-            if req.op in m.CACHED:
-                key = _request_digest(header, arrays)
-                if key == sess.cache_key and sess.cache_reply is not None:  # a retry: answer again, never twice
-                    return _with_id(sess.cache_reply, req.id)
+            cached = req.op in m.CACHED
+            if cached and sess.cache_reply is not None and _same_request(header, arrays, sess.cache_req):
+                return _with_id(sess.cache_reply, req.id)  # a retry: answer again, never twice
             reply = self._ops[req.op](req, arrays, sess)
-            if key is not None:
-                sess.cache_key, sess.cache_reply = key, reply
+            if cached:
+                sess.cache_req, sess.cache_reply = _request_key(header, arrays), reply
             return reply
         except FrameError as err:
             self._budget.warn("bad request %s from %s: [%s] %s", op, ident.hex(), err.code, err)
@@ -703,12 +701,37 @@ class SolverServer:
                       self._rows(req.step))
 
 
-def _request_digest(header: dict, arrays: dict[str, np.ndarray]) -> bytes:
-    """What identifies a retried request: every field but the id, and the array bytes."""
-    h = hashlib.blake2b(msgpack.packb(sorted((k, v) for k, v in header.items() if k != "id"), use_bin_type=True), digest_size=16)
-    for a in arrays.values():
+#: a cached request's arrays up to this many bytes are kept to compare a retry with; larger ones by a digest
+KEEP_ARRAYS_BELOW = 1 << 16
+
+
+def _arrays_key(arrays: dict[str, np.ndarray]) -> dict | bytes:
+    """The arrays themselves (read-only views, small), or the digest of their names, shapes and bytes."""
+    if sum(a.nbytes for a in arrays.values()) < KEEP_ARRAYS_BELOW:
+        return arrays
+    h = hashlib.blake2b(digest_size=16)
+    for k, a in arrays.items():
+        h.update(f"{k}{a.shape}".encode())
         h.update(a.data if a.flags.c_contiguous else a.tobytes())
     return h.digest()
+
+
+def _request_key(header: dict, arrays: dict[str, np.ndarray]) -> tuple[dict, dict | bytes]:
+    """What identifies a retried request: every field but the id, and the arrays byte for byte."""
+    return {k: v for k, v in header.items() if k != "id"}, _arrays_key(arrays)
+
+
+def _same_request(header: dict, arrays: dict[str, np.ndarray], key: tuple[dict, dict | bytes] | None) -> bool:
+    """True when ``header`` (but its id) and ``arrays`` are those of the cached request ``key``: a
+    retry. Cheap when they differ, as the next step's request does in its step or iter."""
+    if key is None:
+        return False
+    head, arrs = key
+    if len(header) != len(head) + ("id" in header) or any(k not in header or header[k] != v for k, v in head.items()):
+        return False
+    if isinstance(arrs, bytes):
+        return _arrays_key(arrays) == arrs
+    return arrays.keys() == arrs.keys() and all(a.shape == arrs[k].shape and a.tobytes() == arrs[k].tobytes() for k, a in arrays.items())
 
 
 def _with_id(frames: list, req_id: int) -> list:

@@ -63,6 +63,14 @@ class ShmControlChannel(ShmDuplex):
         self._out_words = self._out_slots[0].view(np.int64)
         self._in_bytes = self._in_slots[0].view(np.uint8)
         self.stats["messages"] = 0
+        self.stats["prewakes"] = 0
+        self.stats["prewake_spin_ok"] = 0
+        self.stats["prewake_spin_fail"] = 0
+        #: how long (ns) a reader woken without a message spins for it (the writer said it comes next):
+        #: twice the usual time from such a wake-up to the message, at least 2 ms, at most 50 ms
+        self.prewake_spin_ns = 2_000_000
+        self.prewake_spin_max_ns = 50_000_000
+        self._prewake_ema_ns = 0.0
 
     @classmethod
     def create_channel(cls, capacity_bytes: int, **kw) -> ShmControlChannel:
@@ -167,7 +175,27 @@ class ShmControlChannel(ShmDuplex):
             return True
         if self._peer_eof:
             self._raise_gone(what)
+        if readable and self.prewake_spin_ns > 0:  # woken without a message: a pre-wake, the message comes next
+            clock = time.perf_counter_ns
+            t0 = clock()
+            end = t0 + min(self.prewake_spin_max_ns, max(self.prewake_spin_ns, int(2 * self._prewake_ema_ns)))
+            while clock() < end:
+                for _ in range(16):
+                    if w[s0] == k:
+                        self.stats["prewake_spin_ok"] += 1
+                        self._prewake_ema_ns += 0.125 * (clock() - t0 - self._prewake_ema_ns)
+                        return True
+            self.stats["prewake_spin_fail"] += 1  # (not averaged in: a missed message must not grow the budget)
         return False
+
+    def prewake(self) -> None:
+        """Wake the reader if it sleeps, before its next message is written: it then spins for it
+        (:attr:`prewake_spin_ns`) instead of paying a wake-up when the message comes. A manager
+        calls it on the solver it will ask next while the other one works, so that the wake-up's
+        latency overlaps that work (section 10.2: a wake-up without a message is allowed)."""
+        if self._w[self._out + _SLEEP]:
+            self.stats["prewakes"] += 1
+            self._wake()
 
     def take(self, what: int) -> tuple[int, list[memoryview]]:
         """(message id, frames) of the other side's next message (after :meth:`wait` said it is there),
