@@ -162,6 +162,15 @@ def choose_link(fe: Endpoint, pd: Endpoint, local: bool, want: str = "auto") -> 
 RELAY_LINKS = ("auto", "shm", "zmq")
 
 
+def prewake_enabled() -> bool:
+    """``PDFE_PREWAKE``: '1' (default) lets the manager pre-wake the solver it asks next, '0' does not;
+    ValueError naming the value for anything else."""
+    value = os.environ.get("PDFE_PREWAKE", "1").strip() or "1"
+    if value not in ("0", "1"):
+        raise ValueError(f"PDFE_PREWAKE={value!r} is not valid; valid: 1 (pre-wake the solver asked next, default), 0 (do not)")
+    return value == "1"
+
+
 def open_relay_links(eps: tuple[Endpoint, ...], local: bool, want: str = "auto") -> str:
     """Give each solver process its shared-memory control channel (capability ``control-shm``)
     when it runs on this host: ``local`` (launched here) or an ``ipc://`` endpoint; 'zmq' keeps the
@@ -169,6 +178,7 @@ def open_relay_links(eps: tuple[Endpoint, ...], local: bool, want: str = "auto")
     ValueError for 'shm' that cannot be had for every solver."""
     if want not in RELAY_LINKS:
         raise ValueError(f"relay_link {want!r} is not valid; valid: {', '.join(RELAY_LINKS)}")
+    prewake = prewake_enabled()  # refused before any channel is opened
     if all(ep.transport == "inproc" for ep in eps):
         return "inproc"
     got = []
@@ -179,7 +189,7 @@ def open_relay_links(eps: tuple[Endpoint, ...], local: bool, want: str = "auto")
             why = "to offer capability 'control-shm'" if "control-shm" not in ep.capabilities else "to run on this host"
             raise ValueError(f"relay_link 'shm' needs solver {ep.name!r} {why}")
         got.append("shm" if ok else "zmq")
-    if all(g == "shm" for g in got) and len(eps) == 2 and os.environ.get("PDFE_PREWAKE", "1") != "0":  # each pre-wakes the other: it is asked next
+    if all(g == "shm" for g in got) and len(eps) == 2 and prewake:  # each pre-wakes the other: it is asked next
         eps[0].pair_with(eps[1])
         eps[1].pair_with(eps[0])
     return got[0] if len(set(got)) == 1 else ",".join(f"{ep.name}:{g}" for ep, g in zip(eps, got))

@@ -108,3 +108,19 @@ def test_a_relayed_solver_needs_a_cpu_for_each_of_three(tmp_path):
     assert not any(room4.sample(peer_awake=True) for _ in range(20))
     f.write_text("0.50 0.40 0.30 4/123 4567\n")  # and one more program
     assert [room4.sample(peer_awake=True) for _ in range(3 * _flip())][-1]
+
+
+@pytest.mark.parametrize("value,ok", [("0", False), ("1", True), ("", True)])
+def test_pdfe_prewake_switches_the_pre_wake(monkeypatch, value, ok):
+    from pdfe.coupling_manager.endpoints import prewake_enabled
+
+    monkeypatch.setenv("PDFE_PREWAKE", value)
+    assert prewake_enabled() is ok
+
+
+def test_a_bad_pdfe_prewake_is_refused_naming_it(monkeypatch):
+    from pdfe.coupling_manager.endpoints import prewake_enabled
+
+    monkeypatch.setenv("PDFE_PREWAKE", "yes")
+    with pytest.raises(ValueError, match=r"PDFE_PREWAKE='yes' is not valid; valid: 1 .*, 0 \(do not\)"):
+        prewake_enabled()
