@@ -135,8 +135,8 @@ def relay_run(case, how: str, work: Path) -> tuple[float, int, float]:
     if how == "inproc":
         r = pdfe.run(case, "schwarz", transport="inproc", mode="relay")
         return r.metrics["loop_seconds"], 4 * case.n_steps, r.metrics["iterations_mean"]
-    if how == "launched_noprewake":
-        os.environ["PDFE_PREWAKE"] = "0"
+    if how == "launched_prewake":
+        os.environ["PDFE_PREWAKE"] = "1"
         how = "launched"
     if how in ("launched", "launched_zmq"):
         r = pdfe.run(case, "schwarz", mode="relay", relay_link="zmq" if how == "launched_zmq" else "auto")
@@ -204,7 +204,7 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     print(f"load average {open('/proc/loadavg').read().split()[:3]}; case 1, {case.n_steps} steps, relay (Gauss-Seidel, eps {case.schwarz.eps:g})")
     print(f"advance request {sum(len(f) for f in req)} B in {len(req)} frames, reply {sum(len(f) for f in rep)} B in {len(rep)} frames")
     codes = {"": None, **({"before ": args.before} if args.before else {})}
-    hows = ("launched", "launched_noprewake", "launched_zmq", "by_hand", "inproc")
+    hows = ("launched", "launched_prewake", "launched_zmq", "by_hand", "inproc")
     res = {k: [] for k in ("raw_curve", "raw_plain")}
     res.update({c + h: [] for c in codes for h in hows})
     iters = {}
@@ -221,7 +221,7 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     print(f"  raw DEALER/ROUTER round trip, CURVE      {us(med['raw_curve'])} us   runs {[round(1e6 * x, 1) for x in res['raw_curve']]}")
     print(f"  raw DEALER/ROUTER round trip, no CURVE   {us(med['raw_plain'])} us   runs {[round(1e6 * x, 1) for x in res['raw_plain']]}")
     for c in codes:
-        for how, label in (("launched", "relay, launched, shm control channel"), ("launched_noprewake", "the same without pre-waking"),
+        for how, label in (("launched", "relay, launched, shm control channel"), ("launched_prewake", "the same with pre-waking (PDFE_PREWAKE=1)"),
                            ("launched_zmq", "relay, launched, ZeroMQ (CURVE)"),
                            ("by_hand", "relay, hand-started, ZeroMQ, no keys"), ("inproc", "relay in process (no transport)")):
             q, it = iters[c + how]

@@ -163,11 +163,12 @@ RELAY_LINKS = ("auto", "shm", "zmq")
 
 
 def prewake_enabled() -> bool:
-    """``PDFE_PREWAKE``: '1' (default) lets the manager pre-wake the solver it asks next, '0' does not;
-    ValueError naming the value for anything else."""
-    value = os.environ.get("PDFE_PREWAKE", "1").strip() or "1"
+    """``PDFE_PREWAKE``: '1' lets the manager pre-wake the solver it asks next (it then blocks for
+    replies: better on a host that steals much of the VM's CPU, measured), '0' (default) does not
+    (the manager spins for replies: better on a quiet host, measured); ValueError naming anything else."""
+    value = os.environ.get("PDFE_PREWAKE", "0").strip() or "0"
     if value not in ("0", "1"):
-        raise ValueError(f"PDFE_PREWAKE={value!r} is not valid; valid: 1 (pre-wake the solver asked next, default), 0 (do not)")
+        raise ValueError(f"PDFE_PREWAKE={value!r} is not valid; valid: 0 (default: the manager spins for replies), 1 (pre-wake the solver asked next)")
     return value == "1"
 
 

@@ -125,9 +125,10 @@ class ZmqEndpoint:
             self._prewake_ok = not self._prewake_room.sample(peer_awake=True)
 
     def pair_with(self, partner: ZmqEndpoint | None) -> None:
-        """Relayed Gauss-Seidel over control channels: ``partner`` is asked after this solver
-        (and this one after it); pre-wake it on every request (:meth:`_prewake_partner`), and wait
-        for replies spinning only with a CPU each for the manager and both solvers."""
+        """Relayed Gauss-Seidel over control channels with ``PDFE_PREWAKE=1``: ``partner`` is asked
+        after this solver (and this one after it); pre-wake it on every request
+        (:meth:`_prewake_partner`), and wait for replies spinning only with a CPU each for the
+        manager and both solvers."""
         from pdfe.protocols.cpu_room import CpuRoom
 
         self.partner = partner

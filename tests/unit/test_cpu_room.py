@@ -110,7 +110,7 @@ def test_a_relayed_solver_needs_a_cpu_for_each_of_three(tmp_path):
     assert [room4.sample(peer_awake=True) for _ in range(3 * _flip())][-1]
 
 
-@pytest.mark.parametrize("value,ok", [("0", False), ("1", True), ("", True)])
+@pytest.mark.parametrize("value,ok", [("0", False), ("1", True), ("", False)])
 def test_pdfe_prewake_switches_the_pre_wake(monkeypatch, value, ok):
     from pdfe.coupling_manager.endpoints import prewake_enabled
 
@@ -122,5 +122,5 @@ def test_a_bad_pdfe_prewake_is_refused_naming_it(monkeypatch):
     from pdfe.coupling_manager.endpoints import prewake_enabled
 
     monkeypatch.setenv("PDFE_PREWAKE", "yes")
-    with pytest.raises(ValueError, match=r"PDFE_PREWAKE='yes' is not valid; valid: 1 .*, 0 \(do not\)"):
+    with pytest.raises(ValueError, match=r"PDFE_PREWAKE='yes' is not valid; valid: 0 \(default.*\), 1 \(pre-wake the solver asked next\)"):
         prewake_enabled()
