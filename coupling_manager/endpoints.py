@@ -12,8 +12,6 @@ The Schwarz loop is written once against :class:`Endpoint`: ``hello``, ``advance
 
 from __future__ import annotations
 
-import os
-
 from typing import Protocol
 
 import numpy as np
@@ -21,6 +19,7 @@ import numpy as np
 from pdfe.protocols.client import LINKS, SolverFailure, ZmqDirectPath, ZmqEndpoint
 from pdfe.protocols.lifecycle import CAP_CHECKPOINT, CAP_STATE, Solver, SolverInfo, capabilities
 from pdfe.protocols.peer import exchange_steps, run_pair
+from pdfe.protocols.shm_control import prewake_enabled
 
 __all__ = ["DirectPath", "Endpoint", "InprocEndpoint", "SolverFailure", "ZmqEndpoint", "choose_link", "open_direct_path"]
 
@@ -160,16 +159,6 @@ def choose_link(fe: Endpoint, pd: Endpoint, local: bool, want: str = "auto") -> 
 
 #: how relayed requests travel: 'auto' (a shared-memory control channel to each solver on this host that offers it), 'shm', 'zmq'
 RELAY_LINKS = ("auto", "shm", "zmq")
-
-
-def prewake_enabled() -> bool:
-    """``PDFE_PREWAKE``: '1' lets the manager pre-wake the solver it asks next (it then blocks for
-    replies: better on a host that steals much of the VM's CPU, measured), '0' (default) does not
-    (the manager spins for replies: better on a quiet host, measured); ValueError naming anything else."""
-    value = os.environ.get("PDFE_PREWAKE", "0").strip() or "0"
-    if value not in ("0", "1"):
-        raise ValueError(f"PDFE_PREWAKE={value!r} is not valid; valid: 0 (default: the manager spins for replies), 1 (pre-wake the solver asked next)")
-    return value == "1"
 
 
 def open_relay_links(eps: tuple[Endpoint, ...], local: bool, want: str = "auto") -> str:

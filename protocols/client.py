@@ -144,7 +144,8 @@ class ZmqEndpoint:
             _await_exit(self, 0.5)  # its end closed as it died: let it finish exiting
             dead = self.alive()
             return SolverFailure(self.name, dead or f"closed its control channel: {err}", step, it, op, "died" if dead else "peer_gone")
-        return SolverFailure(self.name, self.alive() or f"control channel: {err}", step, it, op, "died" if self.alive() else "timeout")
+        dead = self.alive()
+        return SolverFailure(self.name, dead or f"control channel: {err}", step, it, op, "died" if dead else "timeout")
 
     def alive(self) -> str | None:
         """None while the solver's process runs (or is not ours to watch), else how it ended or froze."""

@@ -97,7 +97,7 @@ class Session:
     token: str
     observer: bool
     client: str
-    cache_req: tuple[dict, dict] | None = None  # the last cached op's request: its header without the id, its arrays
+    cache_req: tuple[dict, dict | bytes] | None = None  # the last cached op's request: its header without the id, its arrays (or their digest)
     cache_reply: list | None = None
 
 
@@ -292,7 +292,7 @@ class SolverServer:
     def _op_control_shm(self, req: m.ControlShmRequest, arrays, sess) -> list:
         """Capability control-shm: create this session's channel ``pdfe-<random hex>`` (a new one replaces the old)."""
         from pdfe.protocols.cpu_room import CpuRoom
-        from pdfe.protocols.shm_control import ShmControlChannel, slot_bytes_for
+        from pdfe.protocols.shm_control import ShmControlChannel, prewake_enabled, slot_bytes_for
         from pdfe.protocols.shm_link import ShmUnavailable
 
         if "control-shm" not in self.caps:
@@ -301,6 +301,8 @@ class SolverServer:
         try:
             # a relayed run keeps the manager and the other solver busy too: this side spins only with a CPU for each of three
             ch = ShmControlChannel.create_channel(slot_bytes_for(self.info), spin_grow_s=0.0, room=CpuRoom(need=3))
+            if prewake_enabled():  # the manager wakes this solver ahead of its request: spin for it once woken
+                ch.prewake_spin_ns = 2_000_000
         except (OSError, ShmUnavailable) as err:
             raise _Fail("unsupported", f"control_shm: no shared-memory channel here: {err}") from None
         self._control_fds = [ch.listen_fileno()]

@@ -25,6 +25,7 @@ Nothing is unpickled; every count read from the slot is checked against the slot
 
 from __future__ import annotations
 
+import os
 import select
 import time
 
@@ -67,8 +68,10 @@ class ShmControlChannel(ShmDuplex):
         self.stats["prewake_spin_ok"] = 0
         self.stats["prewake_spin_fail"] = 0
         #: how long (ns) a reader woken without a message spins for it (the writer said it comes next):
-        #: twice the usual time from such a wake-up to the message, at least 2 ms, at most 50 ms
-        self.prewake_spin_ns = 2_000_000
+        #: twice the usual time from such a wake-up to the message, at least this, at most 50 ms;
+        #: 0 (no such spin: a stale wake-up byte must not make a crowded reader spin) unless the
+        #: manager pre-wakes (:func:`prewake_enabled`; the solver's server sets it)
+        self.prewake_spin_ns = 0
         self.prewake_spin_max_ns = 50_000_000
         self._prewake_ema_ns = 0.0
 
@@ -236,6 +239,17 @@ class ShmControlChannel(ShmDuplex):
     def fileno(self) -> int:
         """The wake-up socket's descriptor (readable when the other side wakes us or is gone)."""
         return self._sock.fileno()
+
+
+def prewake_enabled() -> bool:
+    """``PDFE_PREWAKE``: '1' lets the manager pre-wake the solver it asks next (it then blocks for
+    replies: better on a host that steals much of the VM's CPU, measured), '0' (default) does not
+    (the manager spins for replies: better on a quiet host, measured); ValueError naming anything
+    else. Launched solvers inherit it; solvers started by hand need it set the same way."""
+    value = os.environ.get("PDFE_PREWAKE", "0").strip() or "0"
+    if value not in ("0", "1"):
+        raise ValueError(f"PDFE_PREWAKE={value!r} is not valid; valid: 0 (default: the manager spins for replies), 1 (pre-wake the solver asked next)")
+    return value == "1"
 
 
 def slot_bytes_for(info, n_probes_max: int = 1024) -> int:

@@ -4,6 +4,8 @@ through it is checked before use, and a solver that dies behind it is reported a
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 import pytest
 
@@ -35,13 +37,19 @@ def test_the_relay_through_the_channel_is_bitwise_the_socket_s_and_the_in_proces
 FULL = ["time.t_end=3e-4", "time.snapshot_times=[]", "metrics.tip_windows=[]"]
 
 
+@contextlib.contextmanager
 def _session(tmp_path, kind: str = "pd"):
+    """A `pdfe serve` solver and a client attached to its control channel; both ended on exit."""
     p, ep = _serve(tmp_path, kind, case=FULL)
     client = ZmqEndpoint(ep, kind, process=p)
-    client.hello()
-    assert "control-shm" in client.capabilities
-    assert client.open_control_shm() and client.control.creator_pid == p.pid
-    return p, client
+    try:
+        client.hello()
+        assert "control-shm" in client.capabilities
+        assert client.open_control_shm() and client.control.creator_pid == p.pid
+        yield p, client
+    finally:
+        client.close()
+        _stop(p)
 
 
 def _advance_frames(client: ZmqEndpoint, step: int = 1, session: str | None = None) -> list:
@@ -62,8 +70,7 @@ def _through_channel(client: ZmqEndpoint, frames: list, req_id: int) -> dict:
 
 
 def test_what_the_channel_refuses_and_where_the_other_requests_go(tmp_path):
-    p, client = _session(tmp_path)
-    try:
+    with _session(tmp_path) as (p, client):
         # the per-step requests go through the channel, bitwise as over the socket
         client.advance_send(1, 1, {n: np.zeros((len(li.nodes), client.info.dim)) for n, li in client.info.layers.items() if li.role == "input"},
                             [n for n, li in client.info.layers.items() if li.role == "output"])
@@ -91,14 +98,10 @@ def test_what_the_channel_refuses_and_where_the_other_requests_go(tmp_path):
         req, frames = _advance_frames(client, step=2, session="f" * 32)
         h = _through_channel(client, frames, req.id)
         assert h["code"] == "busy"
-    finally:
-        client.close()
-        _stop(p)
 
 
 def test_a_malformed_message_closes_the_channel_not_the_solver(tmp_path):
-    p, client = _session(tmp_path)
-    try:
+    with _session(tmp_path) as (p, client):
         ch = client.control  # publish a message whose frame count overruns its words: the solver must not read it
         w, s0, k = ch._w, ch._out_s0[0], ch._sent + 1
         ch._out_words[0] = 10**6
@@ -116,23 +119,16 @@ def test_a_malformed_message_closes_the_channel_not_the_solver(tmp_path):
         client.control.close()
         client.control = None
         assert client.fields()["u"].shape[0] == client.info.n_nodes
-    finally:
-        client.close()
-        _stop(p)
 
 
 def test_a_killed_solver_behind_the_channel_is_reported_at_once(tmp_path):
-    p, client = _session(tmp_path)
-    try:
+    with _session(tmp_path) as (p, client):
         p.kill()
         p.wait(10)
         with pytest.raises(SolverFailure) as err:
             client.advance_send(1, 1, {}, [])
             client.advance_recv(1, 1)
         assert err.value.code == "died" and "killed by SIGKILL" in str(err.value)
-    finally:
-        client.close()
-        _stop(p)
 
 
 def test_a_pre_woken_reader_spins_for_the_message_that_comes_next():

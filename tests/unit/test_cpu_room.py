@@ -112,14 +112,14 @@ def test_a_relayed_solver_needs_a_cpu_for_each_of_three(tmp_path):
 
 @pytest.mark.parametrize("value,ok", [("0", False), ("1", True), ("", False)])
 def test_pdfe_prewake_switches_the_pre_wake(monkeypatch, value, ok):
-    from pdfe.coupling_manager.endpoints import prewake_enabled
+    from pdfe.protocols.shm_control import prewake_enabled
 
     monkeypatch.setenv("PDFE_PREWAKE", value)
     assert prewake_enabled() is ok
 
 
 def test_a_bad_pdfe_prewake_is_refused_naming_it(monkeypatch):
-    from pdfe.coupling_manager.endpoints import prewake_enabled
+    from pdfe.protocols.shm_control import prewake_enabled
 
     monkeypatch.setenv("PDFE_PREWAKE", "yes")
     with pytest.raises(ValueError, match=r"PDFE_PREWAKE='yes' is not valid; valid: 0 \(default.*\), 1 \(pre-wake the solver asked next\)"):
