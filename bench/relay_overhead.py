@@ -15,12 +15,22 @@ the next advance):
                 work per exchange, without any transport).
 
 Printed per exchange (us): relay, raw, their ratio, and relay - inproc (the transport's share).
+Every configuration loads the compiled kernels before its loop (``--kernels``, default numba when
+it is installed: ``PDFE_KERNELS=numba``). Under the default policy ('auto') each solver steps
+with numpy for its first second and then loads numba in a background thread (about 1 s of CPU a
+solver): a start-up cost that a run of a few thousand steps would spread over its exchanges
+(bursts of 2-12 ms waits a second into every run, about 70 us a request of a 3000-step run), not
+the cost of an exchange. ``--kernels auto`` measures it with them.
+
 Every relayed run is a fresh Python process (``--worker``), so ``--before DIR`` can run the same
 runs on another copy of pdfe (a directory holding a ``pdfe`` package, put first on PYTHONPATH for
 the manager and the solvers it launches), interleaved with this one: a before/after in one run.
 With --profile it also runs cProfile on the manager of one relayed run and prints its top functions.
 
-Usage: python bench/relay_overhead.py [--steps 3000] [--repeat 3] [--before DIR] [--profile]
+``--busy N`` keeps N CPU-bound processes running meanwhile (a loaded machine; the raw round trip
+is measured under the same load).
+
+Usage: python bench/relay_overhead.py [--steps 3000] [--repeat 3] [--kernels numba|auto|numpy] [--busy 0] [--before DIR] [--profile]
 """
 
 from __future__ import annotations
@@ -161,6 +171,10 @@ def _case(steps: int):
     return pdfe.load_case("free_vibration", [f"time.t_end={steps * 1.5e-7:.12g}", "time.snapshot_times=[]", "metrics.tip_windows=[]"])
 
 
+#: the relayed configurations a run measures (--configs)
+CONFIGS = ("launched", "launched_prewake", "launched_zmq", "by_hand", "inproc")
+
+
 def worker(how: str, steps: int) -> None:
     """One relayed run in this process; prints 'RESULT seconds-per-exchange requests-per-step iterations-per-step'."""
     api.ZmqEndpoint = Counting  # count the launched endpoints' requests too
@@ -171,8 +185,8 @@ def worker(how: str, steps: int) -> None:
     print("RESULT", sec / n_req, n_req / case.n_steps, it, flush=True)
 
 
-def run_worker(how: str, steps: int, code: str | None) -> tuple[float, float, float]:
-    env = dict(os.environ)
+def run_worker(how: str, steps: int, code: str | None, kernels: str = "auto") -> tuple[float, float, float]:
+    env = dict(os.environ, PDFE_KERNELS=kernels)
     if code:
         env["PYTHONPATH"] = os.pathsep.join([code, env.get("PYTHONPATH", "")])
     out = subprocess.run([sys.executable, os.path.abspath(__file__), "--worker", how, "--steps", str(steps)], capture_output=True, text=True, env=env,
@@ -189,6 +203,10 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--before", default=None, metavar="DIR", help="also run the relayed runs on the pdfe package in DIR (before/after in one run)")
     ap.add_argument("--profile", action="store_true")
+    ap.add_argument("--configs", default=",".join(CONFIGS), help=f"comma-separated subset of {','.join(CONFIGS)}")
+    ap.add_argument("--busy", type=int, default=0, help="CPU-bound processes kept running during the runs")
+    ap.add_argument("--kernels", choices=("numba", "auto", "numpy"), default=None,
+                    help="PDFE_KERNELS of every run (default: numba when installed, loaded before the loop; else numpy)")
     ap.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     os.environ.setdefault("PDFE_CACHE", tempfile.mkdtemp(prefix="pdfe-bench-cache-"))
@@ -196,15 +214,38 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         worker(args.worker, args.steps)
         return {}
     work = Path(tempfile.mkdtemp(prefix="pdfe-relay-"))
+    if args.kernels is None:
+        import importlib.util
+
+        args.kernels = "numba" if importlib.util.find_spec("numba") else "numpy"
+    os.environ["PDFE_KERNELS"] = args.kernels  # the profiled run in this process too
+    bad = [c for c in args.configs.split(",") if c not in CONFIGS]
+    if bad:
+        raise SystemExit(f"--configs: {bad} not known; valid: {', '.join(CONFIGS)}")
+    if args.busy < 0:
+        raise SystemExit(f"--busy {args.busy}: the number of CPU-bound processes must be >= 0")
+    from cosim_overhead import BUSY
+
+    busy = [subprocess.Popen([sys.executable, "-c", BUSY]) for _ in range(args.busy)]
+    try:
+        return _measure(args, work)
+    finally:
+        for b in busy:
+            b.kill()
+            b.wait()
+
+
+def _measure(args, work: Path) -> dict[str, float]:
     case = _case(args.steps)
     fe = pdfe.build_solver("fe", case, "schwarz").describe()
     pd = pdfe.build_solver("pd", case, "schwarz").describe()
     n_in, n_out = len(fe.layers["gamma2"].nodes), len(fe.layers["to_pd"].nodes)
     req, rep = advance_frames(max(n_in, len(pd.layers["gamma1"].nodes)), max(n_out, len(pd.layers["to_fe"].nodes)), max(fe.n_probes, pd.n_probes))
-    print(f"load average {open('/proc/loadavg').read().split()[:3]}; case 1, {case.n_steps} steps, relay (Gauss-Seidel, eps {case.schwarz.eps:g})")
+    print(f"load average {open('/proc/loadavg').read().split()[:3]}; case 1, {case.n_steps} steps, relay (Gauss-Seidel, eps {case.schwarz.eps:g}); "
+          f"PDFE_KERNELS={args.kernels}; {args.busy} extra CPU-bound process(es) of ours; {os.cpu_count()} CPUs")
     print(f"advance request {sum(len(f) for f in req)} B in {len(req)} frames, reply {sum(len(f) for f in rep)} B in {len(rep)} frames")
     codes = {"": None, **({"before ": args.before} if args.before else {})}
-    hows = ("launched", "launched_prewake", "launched_zmq", "by_hand", "inproc")
+    hows = tuple(args.configs.split(","))
     res = {k: [] for k in ("raw_curve", "raw_plain")}
     res.update({c + h: [] for c in codes for h in hows})
     iters = {}
@@ -213,25 +254,32 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         res["raw_plain"].append(raw_round_trip(req, rep, False))
         for c, code in codes.items():
             for how in hows:
-                per, q, it = run_worker(how, args.steps, code)
+                per, q, it = run_worker(how, args.steps, code, args.kernels)
                 res[c + how].append(per)
                 iters[c + how] = (q, it)
     med = {k: statistics.median(v) for k, v in res.items()}
     us = lambda x: f"{1e6 * x:7.1f}"  # noqa: E731
     print(f"  raw DEALER/ROUTER round trip, CURVE      {us(med['raw_curve'])} us   runs {[round(1e6 * x, 1) for x in res['raw_curve']]}")
     print(f"  raw DEALER/ROUTER round trip, no CURVE   {us(med['raw_plain'])} us   runs {[round(1e6 * x, 1) for x in res['raw_plain']]}")
+    labels = {"launched": "relay, launched, shm control channel", "launched_prewake": "the same with pre-waking (PDFE_PREWAKE=1)",
+              "launched_zmq": "relay, launched, ZeroMQ (CURVE)", "by_hand": "relay, hand-started, ZeroMQ, no keys",
+              "inproc": "relay in process (no transport)"}
     for c in codes:
-        for how, label in (("launched", "relay, launched, shm control channel"), ("launched_prewake", "the same with pre-waking (PDFE_PREWAKE=1)"),
-                           ("launched_zmq", "relay, launched, ZeroMQ (CURVE)"),
-                           ("by_hand", "relay, hand-started, ZeroMQ, no keys"), ("inproc", "relay in process (no transport)")):
+        for how in hows:
             q, it = iters[c + how]
-            print(f"  {c + label:47s} {us(med[c + how])} us per exchange ({q:.2f} requests / step, {it:.2f} iterations / step)"
+            print(f"  {c + labels[how]:47s} {us(med[c + how])} us per exchange ({q:.2f} requests / step, {it:.2f} iterations / step)"
                   f"   runs {[round(1e6 * x, 1) for x in res[c + how]]}")
-        print(f"  {c}relay / raw round trip (CURVE): shm control channel {med[c + 'launched'] / med['raw_curve']:.2f}, "
-              f"ZeroMQ {med[c + 'launched_zmq'] / med['raw_curve']:.2f}; no CURVE: ZeroMQ {med[c + 'by_hand'] / med['raw_plain']:.2f}")
-        print(f"  {c}transport share per exchange (relay - in process): shm {us(med[c + 'launched'] - med[c + 'inproc'])} us, "
-              f"ZeroMQ CURVE {us(med[c + 'launched_zmq'] - med[c + 'inproc'])} us, no CURVE {us(med[c + 'by_hand'] - med[c + 'inproc'])} us")
-        print(f"  {c}CURVE cost per exchange: relay {us(med[c + 'launched_zmq'] - med[c + 'by_hand'])} us, raw {us(med['raw_curve'] - med['raw_plain'])} us")
+        got = lambda *k: all(c + x in med for x in k)  # noqa: E731
+        if got("launched", "launched_zmq", "by_hand"):
+            print(f"  {c}relay / raw round trip (CURVE): shm control channel {med[c + 'launched'] / med['raw_curve']:.2f}, "
+                  f"ZeroMQ {med[c + 'launched_zmq'] / med['raw_curve']:.2f}; no CURVE: ZeroMQ {med[c + 'by_hand'] / med['raw_plain']:.2f}")
+        if got("launched", "launched_zmq"):
+            print(f"  {c}shm control channel / ZeroMQ relay: {med[c + 'launched'] / med[c + 'launched_zmq']:.2f}")
+        if got("launched", "launched_zmq", "by_hand", "inproc"):
+            print(f"  {c}transport share per exchange (relay - in process): shm {us(med[c + 'launched'] - med[c + 'inproc'])} us, "
+                  f"ZeroMQ CURVE {us(med[c + 'launched_zmq'] - med[c + 'inproc'])} us, no CURVE {us(med[c + 'by_hand'] - med[c + 'inproc'])} us")
+        if got("launched_zmq", "by_hand"):
+            print(f"  {c}CURVE cost per exchange: relay {us(med[c + 'launched_zmq'] - med[c + 'by_hand'])} us, raw {us(med['raw_curve'] - med['raw_plain'])} us")
     if args.profile:
         import cProfile
         import pstats
@@ -242,7 +290,8 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         relay_run(case, "launched", work)
         prof.disable()
         pstats.Stats(prof).sort_stats("tottime").print_stats(25)
-    print(f"ratio {med['launched'] / med['raw_curve']:.3f}")
+    if "launched" in med:
+        print(f"ratio {med['launched'] / med['raw_curve']:.3f}")
     return med
 
 

@@ -179,9 +179,12 @@ def open_relay_links(eps: tuple[Endpoint, ...], local: bool, want: str = "auto")
             why = "to offer capability 'control-shm'" if "control-shm" not in ep.capabilities else "to run on this host"
             raise ValueError(f"relay_link 'shm' needs solver {ep.name!r} {why}")
         got.append("shm" if ok else "zmq")
-    if all(g == "shm" for g in got) and len(eps) == 2 and prewake:  # each pre-wakes the other: it is asked next
-        eps[0].pair_with(eps[1])
-        eps[1].pair_with(eps[0])
+    if all(g == "shm" for g in got) and len(eps) == 2:
+        for ep in eps:  # the manager spins for a reply only with a CPU for itself and each solver (they wait too)
+            ep.control.room.need = 3
+        if prewake:  # each pre-wakes the other: it is asked next
+            eps[0].pair_with(eps[1])
+            eps[1].pair_with(eps[0])
     return got[0] if len(set(got)) == 1 else ",".join(f"{ep.name}:{g}" for ep, g in zip(eps, got))
 
 

@@ -127,13 +127,12 @@ class ZmqEndpoint:
     def pair_with(self, partner: ZmqEndpoint | None) -> None:
         """Relayed Gauss-Seidel over control channels with ``PDFE_PREWAKE=1``: ``partner`` is asked
         after this solver (and this one after it); pre-wake it on every request
-        (:meth:`_prewake_partner`), and wait for replies spinning only with a CPU each for the
-        manager and both solvers."""
+        (:meth:`_prewake_partner`). (Replies are waited for spinning only with a CPU each for the
+        manager and both solvers whether pre-waking or not: ``open_relay_links`` sets that.)"""
         from pdfe.protocols.cpu_room import CpuRoom
 
         self.partner = partner
         if partner is not None and self.control is not None:
-            self.control.room.need = 3
             self._prewake_room = CpuRoom(need=1)  # the sample counts the pre-woken partner among the others
             self._prewake_ok, self._prewakes = True, 0
             self._pair = getattr(partner, "_pair", None) or {"last": None}  # which of the two was asked last, shared
@@ -271,6 +270,7 @@ class ZmqEndpoint:
             raise SolverFailure(self.name, f"control channel {rep.endpoint!r} is not the one its reply describes "
                                 f"({ch.capacity_bytes} B, pid {ch.creator_pid})", op="control_shm", code="schema")
         ch.set_timeout(self.timeout_s)
+        ch.yield_follows_peer = True  # yield-wait only while the solver does (it sees what crowds the machine)
         self.control = ch
         return True
 

@@ -19,6 +19,16 @@ samples, they did at about 1 % of the waits, each such sleep costing a wake-up o
 this VM); a CPU-bound program that keeps running does, within about 6 x 16 waits. On one CPU
 there is never room (two spinners on one CPU only take turns).
 
+The count says nothing about the host under a virtual machine: when the host runs other guests
+on our CPUs, a spinning virtual CPU burns the share of the machine its peer needs, and the kernel
+accounts the time the host took as *steal* (``/proc/stat``, field 8 of the ``cpu`` line). Every
+:attr:`STEAL_EVERY_NS` (250 ms) the room reads it and compares the time stolen with the time the VM's CPUs
+wanted to run (busy + stolen) since the last read; above :attr:`STEAL_HIGH` the host is the
+bottleneck and every sample counts as "no room" until it falls below :attr:`STEAL_LOW`
+(hysteresis: blocking waits lower the VM's demand, not the fraction, so the verdict does not
+flap). Measured on our VMs: 0 % on a quiet host, 28 % of the busy time when a relayed run
+that spun was 1.56-1.62x slower than one that blocked.
+
 Without ``/proc/loadavg`` (not Linux, or no procfs) the count is unknown and :attr:`crowded`
 stays false: the link then spins at most its bounded budget per wait before it blocks, which
 wastes at most that budget on a crowded machine. In a container whose ``/proc/loadavg`` is the
@@ -31,6 +41,7 @@ block like a socket).
 from __future__ import annotations
 
 import os
+import time
 
 
 class CpuRoom:
@@ -44,7 +55,18 @@ class CpuRoom:
     #: valid values of PDFE_SHM_SPIN
     MODES = ("auto", "always", "never")
 
-    def __init__(self, cpus: int | None = None, path: str = "/proc/loadavg", mode: str | None = None, need: int = 2):
+    #: read the host's steal time at most this often (ns; a read of /proc/stat costs ~13 us; it
+    #: counts in clock ticks of 10 ms, so a shorter interval is too coarse to judge)
+    STEAL_EVERY_NS = 250_000_000
+    #: fewest ticks (busy + stolen, all CPUs) an interval needs for a verdict
+    STEAL_MIN_TICKS = 10
+    #: stolen / (busy + stolen) above which the host is the bottleneck ...
+    STEAL_HIGH = 0.10
+    #: ... and below which it is not any more
+    STEAL_LOW = 0.05
+
+    def __init__(self, cpus: int | None = None, path: str = "/proc/loadavg", mode: str | None = None, need: int = 2,
+                 stat_path: str = "/proc/stat"):
         mode = (os.environ.get("PDFE_SHM_SPIN", "auto") if mode is None else mode).strip().lower() or "auto"
         if mode not in self.MODES:
             raise ValueError(f"PDFE_SHM_SPIN={mode!r} is not valid; valid: {', '.join(self.MODES)}")
@@ -60,6 +82,15 @@ class CpuRoom:
             self._fd: int | None = os.open(path, os.O_RDONLY | os.O_CLOEXEC)
         except OSError:
             self._fd = None
+        try:
+            self._stat_fd: int | None = os.open(stat_path, os.O_RDONLY | os.O_CLOEXEC)
+        except OSError:
+            self._stat_fd = None
+        self._stat_last: tuple[int, int, int] | None = None  # (time ns, busy ticks, stolen ticks) at the last read
+        #: the host took more of our CPUs than :attr:`STEAL_HIGH` (with hysteresis), as last read
+        self.host_busy = False
+        #: stolen / (busy + stolen) over the last interval read (None before two reads)
+        self.steal_fraction: float | None = None
         self._missing = 0.0  # moving average of "no room at this sample" (0..1)
         self.samples = 0
         self.crowded_samples = 0
@@ -71,10 +102,13 @@ class CpuRoom:
 
     @property
     def crowded(self) -> bool:
-        """True when room for both solvers was missing at more than half of the recent samples
-        (always False with mode 'always', always True with 'never')."""
+        """True when room for both solvers was missing at more than half of the recent samples, or
+        when there are fewer CPUs than :attr:`need` (always False with mode 'always', always True
+        with 'never')."""
         if self.mode != "auto":
             return self.mode == "never"
+        if self.cpus < self.need:
+            return True  # fewer CPUs than busy parties: no count can make room (and no warm-up spinning)
         return self._missing > 0.5
 
     def runnable(self) -> int | None:
@@ -87,6 +121,36 @@ class CpuRoom:
         except (OSError, IndexError, ValueError):
             return None
 
+    def _cpu_ticks(self) -> tuple[int, int] | None:
+        """(busy, stolen) clock ticks of all CPUs since boot, from /proc/stat's ``cpu`` line, or None."""
+        try:
+            f = os.pread(self._stat_fd, 512, 0).split(b"\n", 1)[0].split()
+            if f[0] != b"cpu" or len(f) < 9:
+                return None
+            user, nice, system, _idle, _iowait, irq, softirq, steal = (int(x) for x in f[1:9])
+        except (OSError, IndexError, ValueError):
+            return None
+        return user + nice + system + irq + softirq, steal
+
+    def _host_check(self, now_ns: int) -> bool:
+        """Update :attr:`host_busy` when :attr:`STEAL_EVERY_NS` passed since the last read; return it."""
+        last = self._stat_last
+        if self._stat_fd is None or (last is not None and now_ns - last[0] < self.STEAL_EVERY_NS):
+            return self.host_busy
+        ticks = self._cpu_ticks()
+        if ticks is None:
+            return self.host_busy
+        if last is not None:
+            busy, stolen = ticks[0] - last[1], ticks[1] - last[2]
+            if 0 <= busy and 0 <= stolen and busy + stolen < self.STEAL_MIN_TICKS:
+                return self.host_busy  # too little run time to judge: keep the verdict and the interval's start
+            if busy >= 0 and stolen >= 0:  # (a counter that went back starts a new interval)
+                frac = stolen / (busy + stolen)
+                self.steal_fraction = frac
+                self.host_busy = frac > self.STEAL_HIGH if not self.host_busy else frac >= self.STEAL_LOW
+        self._stat_last = (now_ns, ticks[0], ticks[1])
+        return self.host_busy
+
     def sample(self, peer_awake: bool = True) -> bool:
         """Take one sample (call while waiting for the peer: it is then computing, ``peer_awake``)
         and return :attr:`crowded`."""
@@ -94,7 +158,7 @@ class CpuRoom:
         if n is None:
             return self.crowded
         others = n - 1 - (1 if peer_awake else 0)
-        missing = others > self.cpus - self.need
+        missing = others > self.cpus - self.need or self._host_check(time.monotonic_ns())
         self.samples += 1
         self.crowded_samples += missing
         self._missing += self.WEIGHT * (float(missing) - self._missing)
@@ -102,6 +166,7 @@ class CpuRoom:
 
     def close(self) -> None:
         """Close the file; later samples leave the verdict as it is."""
-        if self._fd is not None:
-            os.close(self._fd)
-            self._fd = None
+        for fd in (self._fd, self._stat_fd):
+            if fd is not None:
+                os.close(fd)
+        self._fd = self._stat_fd = None

@@ -27,15 +27,21 @@ from __future__ import annotations
 
 import os
 import select
+import struct
 import time
 
 import numpy as np
 
+from pdfe.protocols.cpu_room import CpuRoom
 from pdfe.protocols.peer import PeerFailure
 from pdfe.protocols.shm_link import _ACK, _SLEEP, ShmDuplex
 
 #: most frames a message may have (a header and its arrays)
 MAX_FRAMES = 64
+
+
+_I64 = struct.Struct("<q")
+_ZEROS = bytes(8)
 
 
 def _pad8(n: int) -> int:
@@ -56,12 +62,13 @@ class ShmControlChannel(ShmDuplex):
     _unit = "request"
 
     def __init__(self, seg, creator: bool, **kw):
+        if "yield_room" not in kw:  # a relayed run's three parties may share two CPUs by yielding (ShmDuplex._spin_yielding)
+            kw["yield_room"] = CpuRoom(need=1)
         super().__init__(seg, creator, **kw)
         if self.nslots != 1:
             self._release_views()
             raise PeerFailure("peer_error", f"shared memory {seg.name!r} has {self.nslots} slots a way; a control channel has 1")
         self._out_bytes = self._out_slots[0].view(np.uint8)
-        self._out_words = self._out_slots[0].view(np.int64)
         self._in_bytes = self._in_slots[0].view(np.uint8)
         self.stats["messages"] = 0
         self.stats["prewakes"] = 0
@@ -106,36 +113,35 @@ class ShmControlChannel(ShmDuplex):
         """Put ``frames`` (bytes-like, 1-byte items: what :func:`~pdfe.protocols.wire.encode` makes) in this side's slot as message ``req_id``, publish it and wake
         the reader if it sleeps. ValueError if it does not fit (check :meth:`fits` first);
         PeerFailure if the reader did not take the previous message within the timeout or is gone."""
-        if not self.fits(frames):
-            raise ValueError(f"a message of {len(frames)} frames, {8 * message_words(frames)} B, does not fit the channel's {self.capacity_bytes} B")
+        n = len(frames)
+        sizes = [len(f) for f in frames]
+        if n > MAX_FRAMES or 1 + n + sum((size + 7) >> 3 for size in sizes) > self.capacity:
+            raise ValueError(f"a message of {n} frames, {8 * message_words(frames)} B, does not fit the channel's {self.capacity_bytes} B")
         self._ensure_connected(req_id)
+        parts = [struct.pack(f"<{1 + n}q", n, *sizes)]  # the payload in one piece: count, sizes, frames padded to 8 B
+        for f, size in zip(frames, sizes):
+            if size:
+                parts.append(f)
+                if size & 7:
+                    parts.append(_ZEROS[: 8 - (size & 7)])
+        payload = b"".join(parts)
         w = self._w
         k = self._sent + 1
         if w[self._out + _ACK] < k - 1:  # the reader has not taken our last message yet
             self._await_ack(k, req_id)
             self._acq()
-        words, u8 = self._out_words, self._out_bytes
-        n = len(frames)
-        words[0] = n
-        off = 8 * (1 + n)
-        for i, f in enumerate(frames):
-            size = len(f)
-            words[1 + i] = size
-            if size:
-                u8[off:off + size] = np.frombuffer(f, dtype=np.uint8)
-            padded = _pad8(size)
-            if padded > size:
-                u8[off + size:off + padded] = 0
-            off += padded
+        self._out_bytes[: len(payload)] = np.frombuffer(payload, dtype=np.uint8)
         s0 = self._out_s0[0]
         w[s0 + 1] = req_id
-        w[s0 + 2] = off // 8
+        w[s0 + 2] = len(payload) >> 3
         self._rel()
         w[s0] = k  # publish
         self._sent = k
         self.stats["messages"] += 1
         self._full()
-        if w[self._out + _SLEEP]:
+        slept = w[self._out + _SLEEP] != 0
+        self._peer_sleeps += 0.125 * (slept - self._peer_sleeps)
+        if slept:
             self._wake()
 
     # -- reading -----------------------------------------------------------------------------------
@@ -218,18 +224,17 @@ class ShmControlChannel(ShmDuplex):
         self._rel()
         w[self._in + _ACK] = k
         self._got = k
-        head = np.frombuffer(data, dtype="<i8", count=min(used, 1 + MAX_FRAMES))
-        n = int(head[0])
+        n = _I64.unpack_from(data, 0)[0]
         if not 1 <= n <= min(MAX_FRAMES, used - 1):
             raise PeerFailure("peer_error", f"control message {msg_id} claims {n} frames (1..{MAX_FRAMES} that fit its {used} words)")
-        sizes = [int(x) for x in head[1:1 + n]]
+        sizes = struct.unpack_from(f"<{n}q", data, 8)
         view = memoryview(data)
-        frames, off = [], 8 * (1 + n)
+        frames, off, end = [], 8 * (1 + n), 8 * used
         for size in sizes:
-            if size < 0 or off + size > 8 * used:
-                raise PeerFailure("peer_error", f"control message {msg_id}: a frame of {size} B at byte {off} overruns its {8 * used} B")
+            if size < 0 or off + size > end:
+                raise PeerFailure("peer_error", f"control message {msg_id}: a frame of {size} B at byte {off} overruns its {end} B")
             frames.append(view[off:off + size])
-            off += _pad8(size)
+            off += (size + 7) & -8
         return msg_id, frames
 
     def listen_fileno(self) -> int | None:

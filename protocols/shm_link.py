@@ -270,7 +270,8 @@ class ShmDuplex:
     _unit = "step"
 
     def __init__(self, seg: _Segment, creator: bool, fence: str | None = None, spin_max_s: float = 1e-3, sleep_slice_s: float = 0.1,
-                 room: CpuRoom | None = None, spin_grow_s: float = 0.05):
+                 room: CpuRoom | None = None, spin_grow_s: float = 0.05, yield_room: CpuRoom | None = None,
+                 yield_max_s: float = 1e-3, yield_grow_s: float = 0.01):
         self.timeout_s = getattr(self, "timeout_s", 5.0)  # PeerLinkBase sets it first in a peer link
         self._seg = seg
         self.creator = creator
@@ -307,8 +308,17 @@ class ShmDuplex:
         self.room = room if room is not None else CpuRoom()
         self._waits = 0
         self._crowded = False
+        # yielding waits (see _spin_yielding): the machine's verdict for them, their budget, and (when
+        # yield_follows_peer) a moving average of "the peer slept when this side wrote to it"
+        self.yield_room = yield_room
+        self.yield_max_ns = int(yield_max_s * 1e9)
+        self.yield_grow_ns = int(yield_grow_s * 1e9)
+        self.yield_follows_peer = False
+        self._yield_ok = False
+        self._peer_sleeps = 0.0
         self.sleep_slice_ms = max(1, int(sleep_slice_s * 1000))
-        self.stats = {"fast": 0, "spin_ok": 0, "spin_fail": 0, "sleeps": 0, "wakeups_sent": 0, "lost_wakeups": 0, "crowded_waits": 0}
+        self.stats = {"fast": 0, "spin_ok": 0, "spin_fail": 0, "sleeps": 0, "wakeups_sent": 0, "lost_wakeups": 0, "crowded_waits": 0,
+                      "yield_ok": 0, "yield_fail": 0}
         self._listen: socket.socket | None = None
         self._sock: socket.socket | None = None
         self._peer_eof = False
@@ -465,8 +475,12 @@ class ShmDuplex:
         if self._waits % self.SAMPLE_EVERY == 0:
             awake = not self._w[self._out + _SLEEP] if peer_awake is None else peer_awake
             self._crowded = self.room.sample(peer_awake=awake)
+            if self.yield_room is not None:
+                self._yield_ok = not self.yield_room.sample(peer_awake=awake)
         self._waits += 1
         if self._crowded:
+            if self._yield_ok and (self._peer_sleeps <= 0.5 or not self.yield_follows_peer):
+                return self._spin_yielding(s0, k, t0)
             self.stats["crowded_waits"] += 1
             return False
         if self.spin_max_ns <= 0:
@@ -485,6 +499,38 @@ class ShmDuplex:
             if clock() > end:
                 break
         self.stats["spin_fail"] += 1
+        return False
+
+    def _spin_yielding(self, s0: int, k: int, t0: int) -> bool:
+        """Spin on seq == k calling ``sched_yield()`` between looks, for :attr:`yield_max_ns` or twice
+        the usual wait (at most :attr:`yield_grow_ns`); True if it came.
+
+        For the three parties of a relayed run (the manager and two solvers, one of them working at a
+        time) on fewer CPUs than three: two of them wait at any moment, so they cannot both spin,
+        and a waiter that blocks leaves its CPU to halt, which makes the next wake-up the slowest
+        part of a request (a sleeping virtual CPU is woken by the host: ~100 us on our VMs). Two
+        yielding waiters share one CPU and hand it to each other within a system call; the worker
+        keeps the other. Used only while :attr:`yield_room` says no other program wants a CPU (a
+        yielder beside a CPU-bound program waits for that program's time slice: ~1 ms) and while
+        (with :attr:`yield_follows_peer`, the manager's side) the peer was awake at most of this
+        side's recent writes to it: a peer that blocks found the machine crowded, so this side
+        blocks too rather than yield beside what crowds it."""
+        clock = time.perf_counter_ns
+        w = self._w
+        budget = self.yield_max_ns
+        if self.yield_grow_ns > budget:
+            budget = min(self.yield_grow_ns, max(budget, int(2 * self._wait_ema_ns)))
+        end = t0 + budget
+        pause = os.sched_yield
+        while True:
+            for _ in range(4):
+                if w[s0] == k:
+                    self.stats["yield_ok"] += 1
+                    return True
+            pause()
+            if clock() > end:
+                break
+        self.stats["yield_fail"] += 1
         return False
 
     def _sleep_until(self, s0: int, k: int, step: int) -> None:

@@ -104,7 +104,7 @@ def test_a_malformed_message_closes_the_channel_not_the_solver(tmp_path):
     with _session(tmp_path) as (p, client):
         ch = client.control  # publish a message whose frame count overruns its words: the solver must not read it
         w, s0, k = ch._w, ch._out_s0[0], ch._sent + 1
-        ch._out_words[0] = 10**6
+        ch._out_bytes[:8] = np.frombuffer((10**6).to_bytes(8, "little"), dtype=np.uint8)  # the payload's frame count
         w[s0 + 1], w[s0 + 2] = 123, 3
         w[s0] = k
         ch._sent = k
@@ -140,7 +140,7 @@ def test_a_pre_woken_reader_spins_for_the_message_that_comes_next():
     from pdfe.protocols.cpu_room import CpuRoom
     from pdfe.protocols.shm_control import ShmControlChannel
 
-    solver_side = ShmControlChannel.create_channel(1024, room=CpuRoom(mode="never"))
+    solver_side = ShmControlChannel.create_channel(1024, room=CpuRoom(mode="never"), yield_room=CpuRoom(mode="never"))
     manager_side = ShmControlChannel.attach(solver_side.endpoint)
     assert solver_side.accept_peer(5.0)
     solver_side.prewake_spin_ns = 30_000_000_000  # the test's writer may hold the GIL for a while: the spin must outlast it
@@ -149,7 +149,7 @@ def test_a_pre_woken_reader_spins_for_the_message_that_comes_next():
     try:
         reader.start()
         sleeping = manager_side._out + _SLEEP
-        while not manager_side._w[sleeping]:  # the reader has said it sleeps (crowded: no spin first)
+        while not manager_side._w[sleeping]:  # the reader has said it sleeps (crowded: no spin or yield first)
             pass
         manager_side.prewake()
         while manager_side._w[sleeping]:  # it woke, found nothing and spins
@@ -159,6 +159,102 @@ def test_a_pre_woken_reader_spins_for_the_message_that_comes_next():
         assert got == [True] and solver_side.take(1)[1][0].tobytes() == b"hello"
         assert manager_side.stats["prewakes"] == 1 and manager_side.stats["wakeups_sent"] == 1  # the write found it awake
         assert solver_side.stats["prewake_spin_ok"] == 1 and solver_side.stats["sleeps"] == 1
+    finally:
+        manager_side.close()
+        solver_side.close()
+
+
+def _channel_pair(solver_kw: dict, manager_kw: dict):
+    """A control channel's two ends in this process (the solver's creates it, the manager's attaches)."""
+    from pdfe.protocols.shm_control import ShmControlChannel
+
+    solver_side = ShmControlChannel.create_channel(1024, **solver_kw)
+    manager_side = ShmControlChannel.attach(solver_side.endpoint, **manager_kw)
+    assert solver_side.accept_peer(5.0)
+    return solver_side, manager_side
+
+
+def test_a_reader_without_a_cpu_to_spin_on_yields_for_its_messages_instead_of_sleeping():
+    """Three parties on two CPUs (crowded for spinning) with no other program (room to yield): the
+    reader waits calling sched_yield and catches every message awake, so the writer never pays a
+    wake-up. Driven by events: each message is written once the reader is seen in its wait."""
+    import threading
+
+    from test_shm_link import _FixedRoom
+
+    solver_side, manager_side = _channel_pair({"room": _FixedRoom(True), "yield_room": _FixedRoom(False), "yield_max_s": 60.0},
+                                              {"room": _FixedRoom(True), "yield_room": _FixedRoom(True)})
+    steps, got, errors = 12, [], []
+
+    def reader():
+        try:
+            for k in range(1, steps + 1):
+                assert solver_side.wait(k, 30.0)
+                got.append(solver_side.take(k)[1][0].tobytes())
+        except Exception as err:  # noqa: BLE001 - reported by the main thread
+            errors.append(err)
+
+    t = threading.Thread(target=reader, daemon=True)
+    try:
+        t.start()
+        for k in range(1, steps + 1):
+            while not errors and solver_side._waits < k:  # the reader is in its k-th wait (past the fast path)
+                pass
+            manager_side.write([b"request %d" % k], k)
+        t.join(30)
+        assert not errors and got == [b"request %d" % k for k in range(1, steps + 1)]
+        st = solver_side.stats
+        assert st["yield_ok"] == steps and st["sleeps"] == 0 and st["spin_ok"] == 0 and st["crowded_waits"] == 0
+        assert manager_side.stats["wakeups_sent"] == 0
+    finally:
+        manager_side.close()
+        solver_side.close()
+
+
+def test_the_manager_yields_only_while_the_solver_it_asks_does_not_sleep():
+    """The manager's end follows its solver: while the solver is awake at the manager's writes (it
+    yields too) the manager yields for the reply; once the solver was asleep at most recent writes
+    (it found the machine crowded: moving average, weight 1/8) the manager blocks as well instead
+    of yielding beside what crowds the machine. Driven by events: the solver's end writes each
+    reply once the manager is seen in its wait."""
+    import threading
+
+    from test_shm_link import _FixedRoom
+
+    solver_side, manager_side = _channel_pair({"room": _FixedRoom(True), "yield_room": _FixedRoom(True)},
+                                              {"room": _FixedRoom(True), "yield_room": _FixedRoom(False), "yield_max_s": 60.0})
+    manager_side.yield_follows_peer = True
+    solver_asleep = solver_side._in + _SLEEP  # the solver's 'sleeping' word (the reader's control line)
+    k = 0
+
+    def exchange(solver_sleeps: bool) -> None:
+        nonlocal k
+        k += 1
+        if solver_sleeps:
+            solver_side._w[solver_asleep] = k  # the solver said it blocks for request k
+        manager_side.write([b"request"], k)
+        solver_side._w[solver_asleep] = 0
+        assert solver_side.wait(k, 5.0) and solver_side.take(k)[1][0].tobytes() == b"request"
+        waits, got = manager_side._waits, []
+        t = threading.Thread(target=lambda: got.append(manager_side.wait(k, 30.0)), daemon=True)
+        t.start()
+        while manager_side._waits == waits and t.is_alive():  # the manager is in its wait: yielding or blocking
+            pass
+        solver_side.write([b"reply"], k)
+        t.join(30)
+        assert got == [True] and manager_side.take(k)[1][0].tobytes() == b"reply"
+
+    flip, avg = 0, 0.0  # sleeping writes after which the average passes 1/2
+    while avg <= 0.5:
+        flip, avg = flip + 1, avg + 0.125 * (1 - avg)
+    try:
+        exchange(solver_sleeps=False)
+        assert manager_side.stats["yield_ok"] == 1 and manager_side.stats["crowded_waits"] == 0
+        for _ in range(flip + 2):  # the solver blocks from now on: each write finds it asleep
+            exchange(solver_sleeps=True)
+        st = manager_side.stats
+        assert st["yield_ok"] == 1 + flip - 1 and st["crowded_waits"] == 3, st  # yielded until the flip-th such write
+        assert manager_side.stats["wakeups_sent"] == flip + 2  # (the blocking solver was woken at each)
     finally:
         manager_side.close()
         solver_side.close()
