@@ -16,8 +16,12 @@ test over samples (weight 1/8) makes :attr:`crowded` true once room was missing 
 in a row (or at most of the recent ones): a kernel thread, or the manager and the ZeroMQ I/O
 threads busy for a moment at a chunk boundary, do not stop the spinning (with weight 1/4, three
 samples, they did at about 1 % of the waits, each such sleep costing a wake-up of 100-200 us on
-this VM); a CPU-bound program that keeps running does, within about 6 x 16 waits. On one CPU
-there is never room (two spinners on one CPU only take turns).
+this VM); a CPU-bound program that keeps running does, within about 6 x 16 waits. With fewer
+CPUs than ``need`` there is never room, from the first sample on (two spinners on one CPU only
+take turns; three on two starve each other, and a verdict that had to learn it made every
+relayed run start with ~90 slow waits). ``need`` = 1 asks whether two *yielding* waiters and
+the worker fit beside the other programs (the relay's three parties on two CPUs:
+``ShmDuplex._spin_yielding``).
 
 The count says nothing about the host under a virtual machine: when the host runs other guests
 on our CPUs, a spinning virtual CPU burns the share of the machine its peer needs, and the kernel

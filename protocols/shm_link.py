@@ -487,10 +487,7 @@ class ShmDuplex:
             return False
         clock = time.perf_counter_ns
         w = self._w
-        budget = self.spin_max_ns
-        if self.spin_grow_ns > budget:
-            budget = min(self.spin_grow_ns, max(budget, int(2 * self._wait_ema_ns)))
-        end = t0 + budget
+        end = t0 + self._budget_ns(self.spin_max_ns, self.spin_grow_ns)
         while True:
             for _ in range(16):
                 if w[s0] == k:
@@ -500,6 +497,12 @@ class ShmDuplex:
                 break
         self.stats["spin_fail"] += 1
         return False
+
+    def _budget_ns(self, base_ns: int, grow_ns: int) -> int:
+        """A wait's budget: ``base_ns``, or twice the usual wait when that is longer, at most ``grow_ns`` (no growth when it is not above the base)."""
+        if grow_ns > base_ns:
+            return min(grow_ns, max(base_ns, int(2 * self._wait_ema_ns)))
+        return base_ns
 
     def _spin_yielding(self, s0: int, k: int, t0: int) -> bool:
         """Spin on seq == k calling ``sched_yield()`` between looks, for :attr:`yield_max_ns` or twice
@@ -517,10 +520,7 @@ class ShmDuplex:
         blocks too rather than yield beside what crowds it."""
         clock = time.perf_counter_ns
         w = self._w
-        budget = self.yield_max_ns
-        if self.yield_grow_ns > budget:
-            budget = min(self.yield_grow_ns, max(budget, int(2 * self._wait_ema_ns)))
-        end = t0 + budget
+        end = t0 + self._budget_ns(self.yield_max_ns, self.yield_grow_ns)
         pause = os.sched_yield
         while True:
             for _ in range(4):
