@@ -12,8 +12,9 @@ the time each solver waited for its peer's frames (``peer_wait_*``), messages pe
 * ``--peers``: MUSCLE3 0.11 on the same exchange (two instances, 8 float64 each way per step,
   ``bench/peers_muscle3.py``; the ``bench`` extra);
 * ``--curve`` (default on): the cost of CURVE per step, in the relayed mode where every step's
-  requests cross the control sockets: launched solvers (CURVE) against solvers started by hand on
-  loopback without keys (``bench/relay_overhead.py``), and the raw DEALER/ROUTER round trip with
+  requests cross the control sockets: launched solvers (CURVE, ``relay_link="zmq"``: by default a
+  launched run relays through the shared-memory control channel instead) against solvers started
+  by hand on loopback without keys (``bench/relay_overhead.py``), and the raw DEALER/ROUTER round trip with
   and without CURVE;
 * ``--busy N``: N CPU-bound processes of ours running meanwhile (a loaded machine).
 
@@ -137,26 +138,28 @@ def bench_case(name: str, overrides: list[str], repeat: int, links: tuple[str, .
 
 
 def curve_cost(steps: int, repeat: int) -> None:
-    """Per step of the relayed mode: launched (CURVE) vs hand-started without keys; raw round trips."""
+    """Per step of the relayed mode over ZeroMQ: launched (CURVE; ``relay_link="zmq"``, not the
+    shared-memory control channel a launched run takes by default) vs hand-started without keys;
+    raw round trips."""
     import relay_overhead as ro
 
     case = ro._case(steps)
     fe = pdfe.build_solver("fe", case, "schwarz").describe()
     pd = pdfe.build_solver("pd", case, "schwarz").describe()
     req, rep = ro.advance_frames(len(pd.layers["gamma1"].nodes), len(pd.layers["to_fe"].nodes), max(fe.n_probes, pd.n_probes))
-    res = {k: [] for k in ("launched", "by_hand", "raw_curve", "raw_plain")}
+    res = {k: [] for k in ("launched_zmq", "by_hand", "raw_curve", "raw_plain")}
     q = {}
     for _ in range(repeat):
-        for how in ("launched", "by_hand"):
+        for how in ("launched_zmq", "by_hand"):
             per, q[how], _ = ro.run_worker(how, steps, None)
             res[how].append(per * q[how])  # per step
         res["raw_curve"].append(ro.raw_round_trip(req, rep, True))
         res["raw_plain"].append(ro.raw_round_trip(req, rep, False))
     med = {k: statistics.median(v) for k, v in res.items()}
-    print(f"CURVE, relayed mode (every step's {q['launched']:.2f} requests cross the control sockets), case 1, {steps} steps, {repeat} rounds:")
-    print(f"  launched solvers (CURVE)        {1e6 * med['launched']:7.1f} us/step   runs {[round(1e6 * x, 1) for x in res['launched']]}")
+    print(f"CURVE, relayed mode over ZeroMQ (every step's {q['launched_zmq']:.2f} requests cross the control sockets), case 1, {steps} steps, {repeat} rounds:")
+    print(f"  launched solvers (CURVE)        {1e6 * med['launched_zmq']:7.1f} us/step   runs {[round(1e6 * x, 1) for x in res['launched_zmq']]}")
     print(f"  hand-started, loopback, no keys {1e6 * med['by_hand']:7.1f} us/step   runs {[round(1e6 * x, 1) for x in res['by_hand']]}")
-    print(f"  CURVE costs {1e6 * (med['launched'] - med['by_hand']):+.1f} us/step ({med['launched'] / med['by_hand']:.3f}x); "
+    print(f"  CURVE costs {1e6 * (med['launched_zmq'] - med['by_hand']):+.1f} us/step ({med['launched_zmq'] / med['by_hand']:.3f}x); "
           f"raw DEALER/ROUTER round trip {1e6 * med['raw_curve']:.1f} us with CURVE, {1e6 * med['raw_plain']:.1f} us without")
 
 

@@ -185,8 +185,10 @@ def worker(how: str, steps: int) -> None:
     print("RESULT", sec / n_req, n_req / case.n_steps, it, flush=True)
 
 
-def run_worker(how: str, steps: int, code: str | None, kernels: str = "auto") -> tuple[float, float, float]:
-    env = dict(os.environ, PDFE_KERNELS=kernels)
+def run_worker(how: str, steps: int, code: str | None, kernels: str | None = None) -> tuple[float, float, float]:
+    """(seconds per request, requests per step, iterations per step) of one relayed run in a fresh
+    process (``kernels``: its PDFE_KERNELS; None: this process's environment)."""
+    env = dict(os.environ) if kernels is None else dict(os.environ, PDFE_KERNELS=kernels)
     if code:
         env["PYTHONPATH"] = os.pathsep.join([code, env.get("PYTHONPATH", "")])
     out = subprocess.run([sys.executable, os.path.abspath(__file__), "--worker", how, "--steps", str(steps)], capture_output=True, text=True, env=env,
