@@ -247,13 +247,14 @@ class ShmControlChannel(ShmDuplex):
 
 
 def prewake_enabled() -> bool:
-    """``PDFE_PREWAKE``: '1' lets the manager pre-wake the solver it asks next (it then blocks for
-    replies: better on a host that steals much of the VM's CPU, measured), '0' (default) does not
-    (the manager spins for replies: better on a quiet host, measured); ValueError naming anything
-    else. Launched solvers inherit it; solvers started by hand need it set the same way."""
+    """``PDFE_PREWAKE``: '1' lets the manager pre-wake the solver it asks next when that one
+    sleeps, '0' (default) does not; ValueError naming anything else. Measured: with the solvers
+    blocking it was better on a host that steals much of the VM's CPU and worse on a quiet one;
+    now that they wait yielding on a quiet 2-CPU machine it is 1.03-1.07 of the default there.
+    Launched solvers inherit it; solvers started by hand need it set the same way."""
     value = os.environ.get("PDFE_PREWAKE", "0").strip() or "0"
     if value not in ("0", "1"):
-        raise ValueError(f"PDFE_PREWAKE={value!r} is not valid; valid: 0 (default: the manager spins for replies), 1 (pre-wake the solver asked next)")
+        raise ValueError(f"PDFE_PREWAKE={value!r} is not valid; valid: 0 (default: no pre-waking), 1 (pre-wake the solver asked next)")
     return value == "1"
 
 
