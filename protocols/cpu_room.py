@@ -30,8 +30,11 @@ accounts the time the host took as *steal* (``/proc/stat``, field 8 of the ``cpu
 wanted to run (busy + stolen) since the last read; above :attr:`STEAL_HIGH` the host is the
 bottleneck and every sample counts as "no room" until it falls below :attr:`STEAL_LOW`
 (hysteresis: blocking waits lower the VM's demand, not the fraction, so the verdict does not
-flap). Measured on our VMs: 0 % on a quiet host, 28 % of the busy time when a relayed run
-that spun was 1.56-1.62x slower than one that blocked.
+flap). Measured on our VMs: 0 % on a quiet host (also with both vCPUs busy in a coupled run),
+28 % of the busy time when a relayed run that spun was 1.56-1.62x slower than one that blocked.
+Only rooms made with ``watch_steal=True`` look at it: the relay's control channel does; the
+direct peer link does not (unmeasured on a busy host there, and a link that blocks at every
+30 us step pays a wake-up per step, far more than the share spinning loses).
 
 Without ``/proc/loadavg`` (not Linux, or no procfs) the count is unknown and :attr:`crowded`
 stays false: the link then spins at most its bounded budget per wait before it blocks, which
@@ -70,7 +73,7 @@ class CpuRoom:
     STEAL_LOW = 0.05
 
     def __init__(self, cpus: int | None = None, path: str = "/proc/loadavg", mode: str | None = None, need: int = 2,
-                 stat_path: str = "/proc/stat"):
+                 watch_steal: bool = False, stat_path: str = "/proc/stat"):
         mode = (os.environ.get("PDFE_SHM_SPIN", "auto") if mode is None else mode).strip().lower() or "auto"
         if mode not in self.MODES:
             raise ValueError(f"PDFE_SHM_SPIN={mode!r} is not valid; valid: {', '.join(self.MODES)}")
@@ -86,10 +89,12 @@ class CpuRoom:
             self._fd: int | None = os.open(path, os.O_RDONLY | os.O_CLOEXEC)
         except OSError:
             self._fd = None
-        try:
-            self._stat_fd: int | None = os.open(stat_path, os.O_RDONLY | os.O_CLOEXEC)
-        except OSError:
-            self._stat_fd = None
+        self._stat_fd: int | None = None
+        if watch_steal:
+            try:
+                self._stat_fd = os.open(stat_path, os.O_RDONLY | os.O_CLOEXEC)
+            except OSError:
+                pass
         self._stat_last: tuple[int, int, int] | None = None  # (time ns, busy ticks, stolen ticks) at the last read
         #: the host took more of our CPUs than :attr:`STEAL_HIGH` (with hysteresis), as last read
         self.host_busy = False

@@ -300,7 +300,7 @@ class SolverServer:
         self._close_control()
         try:
             # a relayed run keeps the manager and the other solver busy too: this side spins only with a CPU for each of three
-            ch = ShmControlChannel.create_channel(slot_bytes_for(self.info), spin_grow_s=0.0, room=CpuRoom(need=3))
+            ch = ShmControlChannel.create_channel(slot_bytes_for(self.info), spin_grow_s=0.0, room=CpuRoom(need=3, watch_steal=True))
             if prewake_enabled():  # the manager wakes this solver ahead of its request: spin for it once woken
                 ch.prewake_spin_ns = 2_000_000
         except (OSError, ShmUnavailable) as err:

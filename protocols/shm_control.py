@@ -62,8 +62,11 @@ class ShmControlChannel(ShmDuplex):
     _unit = "request"
 
     def __init__(self, seg, creator: bool, **kw):
-        if "yield_room" not in kw:  # a relayed run's three parties may share two CPUs by yielding (ShmDuplex._spin_yielding)
-            kw["yield_room"] = CpuRoom(need=1)
+        # the relay's verdicts also watch the host's steal time (CpuRoom); its three parties may share two CPUs by yielding
+        if "room" not in kw:
+            kw["room"] = CpuRoom(watch_steal=True)
+        if "yield_room" not in kw:
+            kw["yield_room"] = CpuRoom(need=1, watch_steal=True)
         super().__init__(seg, creator, **kw)
         if self.nslots != 1:
             self._release_views()

@@ -4,6 +4,8 @@ and /proc/stat's formats (never the machine's own: the verdicts must not follow 
 
 from __future__ import annotations
 
+import os
+
 import pytest
 
 from pdfe.protocols.cpu_room import CpuRoom
@@ -122,7 +124,7 @@ def _steal_room(tmp_path) -> tuple[CpuRoom, object]:
     load.write_text("0.50 0.40 0.30 2/123 4567\n")  # the two solvers: room by the count
     stat = tmp_path / "stat"
     _stat(stat, 1000, 500)
-    room = CpuRoom(cpus=2, path=str(load), stat_path=str(stat))
+    room = CpuRoom(cpus=2, path=str(load), watch_steal=True, stat_path=str(stat))
     room.STEAL_EVERY_NS = 0  # read at every sample (the interval is the test's, not the clock's)
     return room, stat
 
@@ -163,8 +165,32 @@ def test_an_unreadable_stat_leaves_the_steal_verdict_alone(tmp_path, text):
     room, stat = _steal_room(tmp_path)
     stat.write_text(text)
     assert room.sample() is False and room.steal_fraction is None and not room.host_busy
-    no_file = CpuRoom(cpus=2, path=str(tmp_path / "loadavg"), stat_path=str(tmp_path / "missing"))
+    no_file = CpuRoom(cpus=2, path=str(tmp_path / "loadavg"), watch_steal=True, stat_path=str(tmp_path / "missing"))
     assert no_file.sample() is False and no_file.steal_fraction is None
+
+
+def test_only_a_room_that_watches_steal_reads_it(tmp_path):
+    """The direct peer link's room (the default) ignores the host's steal time; the relay's
+    control channel watches it."""
+    from pdfe.protocols.shm_control import ShmControlChannel
+
+    room, stat = _steal_room(tmp_path)
+    blind = CpuRoom(cpus=2, path=str(tmp_path / "loadavg"), stat_path=str(stat))
+    blind.STEAL_EVERY_NS = 0
+    for r in (room, blind):
+        r.sample()
+    _stat(stat, 1050, 550)  # 50 % stolen
+    assert room.sample() is False and room.host_busy and [room.sample() for _ in range(_flip())][-1]
+    assert not any(blind.sample() for _ in range(3 * _flip())) and blind.steal_fraction is None and not blind.host_busy
+    from pdfe.protocols.shm_link import shm_available
+
+    if not shm_available() or not os.path.exists("/proc/stat"):
+        pytest.skip("no shared-memory channel or /proc/stat here")
+    a = ShmControlChannel.create_channel(1024)
+    try:
+        assert a.room._stat_fd is not None and a.yield_room._stat_fd is not None and a.yield_room.need == 1
+    finally:
+        a.close()
 
 
 @pytest.mark.parametrize("value,ok", [("0", False), ("1", True), ("", False)])
