@@ -11,7 +11,9 @@ CPU, the reader included), read with one ``pread`` (about 1.5 us).
 While one solver waits for its peer's frame the peer is computing it, so the two of them account
 for two runnable tasks (one when the peer is asleep on this side's frame). The others are what is
 left: ``others = nr_running - 1 - (peer awake)``. There is room for both solvers to spin when
-``others <= cpus - need`` (``cpus``: the CPUs this process may run on; ``need`` = 2 for the two solvers of the direct path, 3 for a solver of a relayed run beside the manager and the other solver). A moving average of that
+``others <= cpus - need`` (``cpus``: the CPUs this process may run on; ``need`` = 2 for the two solvers of the direct path, 3 for a solver of a relayed run beside the manager and the other solver; the other solver, at
+work while this one waits, is among the others then, so the rule asks for one CPU more than the
+three parties: conservative by one, 4 CPUs with nothing else running). A moving average of that
 test over samples (weight 1/8) makes :attr:`crowded` true once room was missing at 6 samples
 in a row (or at most of the recent ones): a kernel thread, or the manager and the ZeroMQ I/O
 threads busy for a moment at a chunk boundary, do not stop the spinning (with weight 1/4, three

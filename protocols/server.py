@@ -299,7 +299,8 @@ class SolverServer:
             raise _Fail("unsupported", "this solver does not offer capability 'control-shm' (needs Linux with a memory fence)")
         self._close_control()
         try:
-            # a relayed run keeps the manager and the other solver busy too: this side spins only with a CPU for each of three
+            # a relayed run keeps the manager and the other solver busy too: this side spins only with a CPU for each of
+            # three (and one to spare: CpuRoom counts the other solver among the others), else it yields or blocks
             ch = ShmControlChannel.create_channel(slot_bytes_for(self.info), spin_grow_s=0.0, room=CpuRoom(need=3, watch_steal=True))
             if prewake_enabled():  # the manager wakes this solver ahead of its request: spin for it once woken
                 ch.prewake_spin_ns = 2_000_000
