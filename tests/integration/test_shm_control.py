@@ -33,6 +33,18 @@ def test_the_relay_through_the_channel_is_bitwise_the_socket_s_and_the_in_proces
             np.testing.assert_array_equal(r.arrays[name], want, err_msg=f"{name} over relay_link {rl}")
 
 
+def test_the_jacobi_relay_through_the_channel_is_bitwise_the_in_process_run():
+    """Jacobi sends both advances before awaiting either: both solvers work at once while the
+    manager waits (another pattern of who waits, yields or blocks on the channel)."""
+    case = load_case("free_vibration", [*SHORT, "schwarz.eps=0", "schwarz.variant='jacobi'"])
+    over = run(case, "schwarz", mode="relay")
+    inproc = run(case, "schwarz", mode="relay", transport="inproc")
+    assert over.metrics["relay_link"] == "shm" and over.metrics["schwarz_variant"] == "jacobi"
+    assert over.metrics["iterations_max"] == inproc.metrics["iterations_max"] == 2
+    for name, want in inproc.arrays.items():
+        np.testing.assert_array_equal(over.arrays[name], want, err_msg=name)
+
+
 #: case 1 as given (5,004 PD dofs): its fields (160 kB) do not fit a control slot (64 kB + layers)
 FULL = ["time.t_end=3e-4", "time.snapshot_times=[]", "metrics.tip_windows=[]"]
 
