@@ -48,9 +48,14 @@ def _pad8(n: int) -> int:
     return n + (-n % 8)
 
 
+def _payload_words(sizes: list[int]) -> int:
+    """Payload words (int64) of a message whose frames have ``sizes`` bytes: count, sizes, frames padded to 8 B."""
+    return 1 + len(sizes) + sum((size + 7) >> 3 for size in sizes)
+
+
 def message_words(frames: list) -> int:
     """Payload words (int64) a message of ``frames`` takes in a slot."""
-    return 1 + len(frames) + sum(_pad8(len(f)) for f in frames) // 8
+    return _payload_words([len(f) for f in frames])
 
 
 class ShmControlChannel(ShmDuplex):
@@ -118,8 +123,9 @@ class ShmControlChannel(ShmDuplex):
         PeerFailure if the reader did not take the previous message within the timeout or is gone."""
         n = len(frames)
         sizes = [len(f) for f in frames]
-        if n > MAX_FRAMES or 1 + n + sum((size + 7) >> 3 for size in sizes) > self.capacity:
-            raise ValueError(f"a message of {n} frames, {8 * message_words(frames)} B, does not fit the channel's {self.capacity_bytes} B")
+        words = _payload_words(sizes)
+        if n > MAX_FRAMES or words > self.capacity:
+            raise ValueError(f"a message of {n} frames, {8 * words} B, does not fit the channel's {self.capacity_bytes} B")
         self._ensure_connected(req_id)
         parts = [struct.pack(f"<{1 + n}q", n, *sizes)]  # the payload in one piece: count, sizes, frames padded to 8 B
         for f, size in zip(frames, sizes):
