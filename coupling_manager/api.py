@@ -215,11 +215,6 @@ def _load_resume(resume, case: CaseBase, method: str) -> ckpt.Checkpoint | None:
     """The checkpoint to continue from, checked against the case and the method."""
     if resume is None:
         return None
-    if method == "schwarz" and getattr(case.schwarz, "adaptive", False):
-        raise ValueError(
-            f"--resume {resume}: the case has schwarz.adaptive = true, and an adaptive run writes no restart file "
-            "(a moved band changes both solvers' meshes and the case; docs/adaptive.md, 'Left'): run it again"
-        )
     cp = ckpt.load(Path(resume))
     from pdfe.cases.loader import case_digest
 
@@ -235,6 +230,13 @@ def _load_resume(resume, case: CaseBase, method: str) -> ckpt.Checkpoint | None:
     # the solvers' own steps at the checkpoint's: the FE steps once per window when subcycling (Schwarz._own_step)
     own = [cp.step // case.schwarz.fe_substeps, cp.step] if method == "schwarz" else [cp.step]
     ckpt.check_fits(Path(resume), cp, case.n_steps, own, snapshot_steps(case))
+    if method == "schwarz" and getattr(case.schwarz, "adaptive", False):  # the moves, before anything is launched
+        from pdfe.coupling_manager.adaptive_restart import moves_of
+
+        try:
+            moves_of(cp, case)
+        except ValueError as err:
+            raise ValueError(f"--resume {str(resume)!r}: {err}") from None
     log.info("resuming from the checkpoint of step %d in %s", cp.step, resume)
     return cp
 

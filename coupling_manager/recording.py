@@ -79,14 +79,17 @@ class Recorder:
         actual: dict[int, int],
         step: int,
         extra: dict[str, np.ndarray] | None = None,
+        infos_at=None,
     ) -> None:
         """Continue a run from ``step``: the snapshots it took (from a checkpoint) and those still due, and
         what :meth:`extra_state` kept (a fracture run's damage samples). ValueError when a snapshot's fields are
-        not of the shapes these solvers have (``x``, ``u``, ``v``, ``a`` ``[n, dim]``, ``damage`` ``[n]``)."""
+        not of the shapes these solvers have (``x``, ``u``, ``v``, ``a`` ``[n, dim]``, ``damage`` ``[n]``), or
+        had at its step: ``infos_at(s)``, the descriptions in force then (an adaptive run's band moved since)."""
         for s, per in snaps.items():
-            if len(per) != len(self.infos):
+            infos = self.infos if infos_at is None else infos_at(s)
+            if len(per) != len(infos):
                 raise ValueError(f"--resume: the restart file's snapshot of step {s} holds {len(per)} solvers")
-            for fields, info in zip(per, self.infos):
+            for fields, info in zip(per, infos):
                 want = {"x": (info.n_nodes, info.dim), "u": (info.n_nodes, info.dim), "damage": (info.n_nodes,)}
                 want.update(v=want["x"], a=want["x"])
                 for name, arr in fields.items():

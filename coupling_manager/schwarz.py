@@ -97,6 +97,7 @@ class Schwarz:
         opts = self.options = TransportOptions.of(transport)
         mode = opts.mode
         self.case, self.log = case, log or logging.getLogger("pdfe")
+        self.case0 = case  # the case as given (an adaptive run's moves change self.case: the band's x_Ib)
         self.fe, self.pd = _endpoint(fe, "fe"), _endpoint(pd, "pd")
         self.peer_timeout_s = opts.peer_timeout_s
         self.fe_info, fcaps = self.fe.hello() if self.fe.info is None else (self.fe.info, self.fe.capabilities)
@@ -112,6 +113,7 @@ class Schwarz:
         self.vars: dict[str, np.ndarray] = {}  # the iteration's state between steps (a checkpoint keeps it)
         self._peer_wait = opts.peer_timeout_s
         self._resume = None
+        self._infos_at = None  # an adaptive resume: the solvers' descriptions at a step (adaptive_restart.infos_at)
         self.link = None
         self.relay_link = None
         self.adapter = None  # schwarz.adaptive: the band's move (coupling_manager.adaptive.Adapter), set by loop
@@ -397,8 +399,10 @@ class Schwarz:
         return (f.fe_out, f.fe_in, f.w_fe, pd_shape), (f.pd_out, f.pd_in, f.w_pd, fe_shape)
 
     def _direct(self, clock: StepClock) -> dict[str, float]:
-        cfgs = self._direct_cfgs()
         adapt = self.adapter
+        if adapt is not None and self._resume is not None:  # a restart file of step n precedes that step's check
+            adapt.check(self.committed)
+        cfgs = self._direct_cfgs()
         try:
             path = open_direct(self.link, self.fe, self.pd, *cfgs, self.options)
         except SolverFailure as err:
@@ -451,9 +455,16 @@ class Schwarz:
                 "method": "schwarz",
                 "mode": self.mode,
                 "step": step,
-                "case_digest": case_digest(self.case),
+                "case_digest": case_digest(self.case0),
                 "solvers": 2,
             }
+            manager = dict(self.vars)
+            if self.adapter is not None:  # the moves so far (adaptive_restart: a resumed run replays them)
+                from pdfe.coupling_manager.adaptive_restart import restart_state
+
+                more, arrays = restart_state(self.adapter)
+                meta.update(more)
+                manager.update(arrays)
             hist = [self.history_of(0), self.history_of(1)]
             ckpt.save(
                 out,
@@ -463,7 +474,7 @@ class Schwarz:
                     hist,
                     rec.snaps,
                     rec.actual,
-                    dict(self.vars),
+                    manager,
                     np.array(self.rows, dtype=float),
                     rec.extra_state(),
                 ),
@@ -478,12 +489,21 @@ class Schwarz:
                 f"the checkpoint was written in mode {cp.meta.get('mode')!r}, this run chooses {self.mode!r}: "
                 "give the same options"
             )
+        if getattr(self.case.schwarz, "adaptive", False):  # the recorded moves replayed, then the states set
+            from pdfe.coupling_manager import adaptive_restart as ar
+            from pdfe.coupling_manager.adaptive import Adapter
+
+            moves = ar.moves_of(cp, self.case0)
+            self.adapter = Adapter(self, None)  # its start (the initial damage) from the fresh solvers' step 0
+            self._infos_at = ar.infos_at(ar.replay(self, moves))
+            ar.check_states(self, cp)
+            ar.restore(self.adapter, cp, moves)
         for k, ep in enumerate(self.endpoints):
             ep.state_set(self._own_step(k, cp.step), cp.states[k])
             self.histories[k] = [cp.histories[k]]
             self.rows_fetched[k] = int(cp.histories[k]["step"][-1]) + 1
             ep.take_rows()
-        self.vars = dict(cp.manager)
+        self.vars = {k: v for k, v in cp.manager.items() if not k.startswith("adapt/")}
         self.rows = [(int(a), int(b), float(c), float(d)) for a, b, c, d in cp.iterations]
         self.committed = cp.step
         self._resume = cp
@@ -518,6 +538,7 @@ class Schwarz:
     def _guard(self):
         """The StepClock guard: each solver's last committed row finite, its energy within the bound."""
         first = [self.history_of(k) if self._resume is not None else None for k in (0, 1)]
+        case = self.case0
 
         def rows() -> list:
             self.drain()
@@ -537,7 +558,7 @@ class Schwarz:
             if "g" not in state:  # row 0 of both solvers is there by the first report (or came with the resume)
                 self.drain()
                 hs = first if first[0] is not None else [self.history_of(0), self.history_of(1)]
-                state["g"] = last_row_guard(self.case, rows, [ep.name for ep in self.endpoints], initial_energy(hs))
+                state["g"] = last_row_guard(case, rows, [ep.name for ep in self.endpoints], initial_energy(hs))
             state["g"](step)
 
         return guard
@@ -561,7 +582,7 @@ class Schwarz:
 
         With ``out`` and solvers offering capability ``state``, ``control`` makes it write restart files there.
         """
-        case, f = self.case, self.ifc
+        case, f = self.case0, self.ifc
         self.log.info(
             "Schwarz: FE %s (%d nodes, in %s, out %s), PD %s (%d nodes, in %s, out %s), mode %s, variant %s",
             self.fe_info.name,
@@ -579,18 +600,16 @@ class Schwarz:
         adaptive = getattr(case.schwarz, "adaptive", False)  # a plate's option (the bars have none)
         if rec.cracks is not None and not adaptive:  # a fracture run: damage near the junction stops it
             rec.cracks.zone = f.zone  # (an adaptive run: the Adapter checks both interfaces at each check)
-        if adaptive:
+        if adaptive and self.adapter is None:
             from pdfe.coupling_manager.adaptive import Adapter
 
             self.adapter = Adapter(self, rec)
+        elif adaptive:  # resumed: made (and its moves replayed) by resume_from
+            self.adapter.rec = rec
         if self._resume is not None:
-            rec.restore(self._resume.snaps, self._resume.snap_actual, self._resume.step, self._resume.recorder)
-        if (
-            control is not None
-            and out is not None
-            and self.adapter is None  # an adaptive run writes no restart file (docs/adaptive.md, "Left")
-            and all("state" in ep.capabilities for ep in self.endpoints)
-        ):
+            cp = self._resume
+            rec.restore(cp.snaps, cp.snap_actual, cp.step, cp.recorder, self._infos_at)
+        if control is not None and out is not None and all("state" in ep.capabilities for ep in self.endpoints):
             control.writer = self._write_checkpoint(out, rec)
         bar = Progress(case.n_steps, f"{case.name}/schwarz", quiet)
         clock = StepClock(rec, case.n_steps, bar, control, first=self.committed, guard=self._guard())

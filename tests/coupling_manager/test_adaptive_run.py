@@ -4,6 +4,7 @@ repartition op, the direct path set up again after each move): bitwise alike, th
 and run.log, the PD share and PD region in result.npz, the crack tip within delta of full PD's."""
 
 import json
+import signal
 
 import numpy as np
 import pytest
@@ -78,12 +79,137 @@ def test_the_adaptations_are_in_metrics_and_the_log_and_the_crack_follows_full_p
     assert np.array_equal(first, region[0])  # the PD region in the VTK series too
 
 
-def test_resume_of_an_adaptive_run_is_refused(both, capsys):
-    _, d = both["inproc"]
-    assert not (d / "checkpoint.npz").exists()  # an adaptive run writes no restart file
-    assert main(["run", "--resume", str(d)]) == 2 and "no checkpoint.npz" in capsys.readouterr().err
-    with pytest.raises(ValueError, match="schwarz.adaptive = true"):
-        pdfe.run(reduced(), "schwarz", transport={"solvers": "inproc"}, out=d, resume=d)
+#: the interrupted runs stop after this step (restart files every 40 steps): after the moves at 32, 72, 112 and
+#: before the one at 152; the in-process one stops at 112 itself, whose restart file precedes that step's move
+STOP = {"processes": 120, "inproc": 112}
+
+
+@pytest.fixture(scope="module")
+def stopped(tmp_path_factory):
+    """Per transport, the directory of a run stopped as SIGTERM stops it, by an event: the manager's stop request
+    made when step STOP is committed (no signal timing), its restart file of that step written."""
+    from pdfe.coupling_manager.api import RunFailed
+    from pdfe.coupling_manager.recording import RunControl
+
+    real, out = RunControl.settled, {}
+    for solvers, stop in STOP.items():
+
+        def settled(self, step, last=False, stop=stop):
+            if step == stop:
+                self.request_stop(signal.SIGTERM)
+            real(self, step, last)
+
+        d = tmp_path_factory.mktemp(f"stop-{solvers}") / "run"
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(RunControl, "settled", settled)
+            with pytest.raises(RunFailed, match=f"after time step {stop}"):
+                pdfe.run(reduced(), "schwarz", transport={"solvers": solvers}, out=d, checkpoint_every=40)
+        out[solvers] = d
+    return out
+
+
+def _same_run(a, b):
+    """Every result array and every adaptation (but its wall time) bitwise alike."""
+    assert a.arrays.keys() == b.arrays.keys()
+    for k in a.arrays:
+        assert np.array_equal(a.arrays[k], b.arrays[k], equal_nan=True), k
+    strip = [[{**m, "seconds": 0} for m in r.metrics["adaptations"]] for r in (a, b)]
+    assert strip[0] == strip[1] and len(strip[0]) == 4
+    for k in ("pd_share_final", "pd_share_mean", "x_interface_right_final", "crack_tip_x_final", "broken_bonds"):
+        assert a.metrics[k] == b.metrics[k], k
+
+
+@pytest.mark.parametrize("solvers", list(STOP))
+def test_a_run_stopped_after_moves_resumes_bitwise(both, stopped, solvers, capsys):
+    """The restart file of a moved band (both states of the moved shapes, the moves so far): ``pdfe run --resume``
+    over ZeroMQ (two fresh solver processes; the moves replayed by the repartition op, then the states set) and
+    pdfe.run in process both end bitwise where the uninterrupted run ends."""
+    from pdfe.coupling_manager.results import read_result
+
+    d = stopped[solvers]
+    with np.load(d / "checkpoint.npz") as z:
+        meta = json.loads(str(z["meta"]))
+        moves = z["manager/adapt/moves"]
+        before = [m["step"] for m in both[solvers][0].metrics["adaptations"] if m["step"] < STOP[solvers]]
+        assert meta["step"] == STOP[solvers] and meta["adaptive"] is True and moves[:, 1].tolist() == before
+        assert meta["x_interface_right"] == moves[-1, 4] and len(before) >= 2  # x_Ib of the last move
+    assert json.loads((d / "metrics.json").read_text())["status"] == "interrupted"
+    if solvers == "processes":
+        assert main(["run", "--resume", str(d), "--quiet"]) == 0, capsys.readouterr().err
+        resumed = read_result(d)
+    else:
+        resumed = pdfe.run(reduced(), "schwarz", transport={"solvers": solvers}, out=d, overwrite=True, resume=d)
+    assert resumed.metrics["resumed_from_step"] == STOP[solvers] and resumed.metrics["status"] == "ok"
+    _same_run(both[solvers][0], resumed)
+    after = [m for m in resumed.metrics["adaptations"] if m["step"] >= STOP[solvers]]
+    assert (d / "run.log").read_text().count("adaptation at t =") == len(after)  # a replayed move is none
+
+
+def _tampered(src, dst, **change):
+    """A copy of the result directory ``src`` whose restart file has the meta entries / arrays of ``change``."""
+    import shutil
+
+    shutil.copytree(src, dst)
+    with np.load(dst / "checkpoint.npz") as z:
+        a = {k: z[k] for k in z.files}
+    meta = json.loads(str(a["meta"]))
+    for k, v in change.items():
+        if k in meta:
+            meta[k] = v
+        else:
+            a[k.replace("__", "/")] = v(a[k.replace("__", "/")]) if callable(v) else v
+    a["meta"] = np.array(json.dumps(meta))
+    with open(dst / "checkpoint.npz", "wb") as fh:
+        np.savez(fh, **a)
+    return dst
+
+
+def _one_move_less(a):
+    return a[:-1]
+
+
+def _shift(m):
+    m = m.copy()
+    m[0, 4] += 1e-3  # the first move ends elsewhere: the second starts where no move went
+    return m
+
+
+def _at_step(m):
+    m = m.copy()
+    m[0, 1] = 33  # between two checks (every 4 steps)
+    return m
+
+
+BAD = {
+    "x_Ib": (dict(x_interface_right=0.01), "says x_interface_right = 0.01 m, but its 2 adaptations"),
+    "a move's x_Ib": (dict(manager__adapt__moves=_shift), "has adaptation 1 moving x_Ib from"),
+    "a move off the checks": (dict(manager__adapt__moves=_at_step), "has adaptation 0 at step 33: valid are"),
+    "the shapes of fewer moves": (
+        dict(
+            adaptations=1,
+            manager__adapt__moves=_one_move_less,
+            manager__adapt__share_t=_one_move_less,
+            manager__adapt__share=_one_move_less,
+        ),
+        "s0/state/a of shape",
+    ),
+}
+
+
+@pytest.mark.parametrize("bad", list(BAD))
+def test_a_restart_file_whose_moves_or_shapes_do_not_fit_is_refused(stopped, tmp_path, capsys, bad):
+    """Nothing of the restart file is trusted: x_Ib, the moves and the states' shapes against the case and the
+    replayed solvers; refused with exit 2 naming the field, its value and what is valid; nothing written."""
+    change, words = BAD[bad]
+    if bad == "the shapes of fewer moves":  # x_Ib of the meta the first move's: consistent, but not the states
+        with np.load(stopped["inproc"] / "checkpoint.npz") as z:
+            change = {**change, "x_interface_right": float(z["manager/adapt/moves"][0, 4])}
+    d = _tampered(stopped["inproc"], tmp_path / "r", **change)
+    before = {p.name: p.read_bytes() for p in d.iterdir()}
+    assert main(["run", "--resume", str(d), "--quiet", "--transport", "inproc"]) == 2
+    err = capsys.readouterr().err
+    assert words in err and "Traceback" not in err, err
+    assert {p.name: p.read_bytes() for p in d.iterdir()} == before
 
 
 def test_an_adaptive_case_without_a_band_or_the_direct_path_is_refused():
