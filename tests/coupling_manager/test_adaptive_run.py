@@ -219,3 +219,45 @@ def test_an_adaptive_case_without_a_band_or_the_direct_path_is_refused():
         pdfe.run(bad, "schwarz", transport={"solvers": "inproc"})
     with pytest.raises(ValueError, match="runs in mode 'peer'"):  # the relay forced: refused before any step
         pdfe.run(reduced(), "schwarz", transport={"solvers": "inproc", "mode": "relay"})
+
+
+def test_pdfe_plot_draws_the_pd_region_at_each_adaptation_over_the_damage_and_the_pd_share(both, tmp_path):
+    """The adaptive run's figure: one outline of the PD band (x_I to x_Ib over the plate's height) at the start and
+    after each adaptation over the final damage, the legend naming each one's time, and the PD share over time;
+    150 dpi PNG and PDF, nothing clipped."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from PIL import Image
+
+    _, d = both["inproc"]
+    figs = pdfe.plot(d, tmp_path, name="adapt", reference=False)
+    assert len(figs) == 2  # the damage maps and the crack tip, then the PD region
+    fig = figs[1]
+    met = json.loads((d / "metrics.json").read_text())
+    c = reduced()
+    ax, ax_s = fig.axes[:2]
+    outlines = [ln for ln in ax.get_lines() if ln.get_label().startswith(("start", "adaptation"))]
+    assert len(outlines) == met["n_adaptations"] + 1 == 5
+    right = [c.coupling.x_interface_right] + [
+        m["x_right_to"] or c.geometry.x0 + c.geometry.Lx for m in met["adaptations"]
+    ]
+    for ln, x_ib, t in zip(outlines, right, [0.0] + [m["t"] for m in met["adaptations"]]):
+        xs, ys = ln.get_data()
+        assert np.allclose(sorted(set(xs)), [c.coupling.x_interface * 1e3, x_ib * 1e3])  # the notch tip at (0, 0)
+        assert np.allclose(sorted(set(ys)), [-8.0, 8.0]) and f"t = {t * 1e6:.2f} us" in ln.get_label()
+    legend = [t.get_text() for leg in fig.legends for t in leg.get_texts()]
+    assert [ln.get_label() for ln in outlines] == legend[: len(outlines)]
+    with np.load(d / "result.npz") as z:
+        (share,) = [ln for ln in ax_s.get_lines() if ln.get_label() == "PD share of the nodes"]
+        assert np.array_equal(share.get_xdata(), z["pd_share_t"] * 1e6)
+        assert np.array_equal(share.get_ydata(), z["pd_share"])
+        assert np.array_equal(ax.get_images()[0].get_array().compressed().size, (~np.isnan(z["damage_pd"][-1])).sum())
+    with Image.open(tmp_path / "adapt_pd_region.png") as im:
+        assert round(im.info["dpi"][0]) == 150 and (tmp_path / "adapt_pd_region.pdf").is_file()
+    renderer = FigureCanvasAgg(fig).get_renderer()
+    fig.draw(renderer)
+    texts = [fig._suptitle] + [t for leg in fig.legends for t in leg.get_texts()]
+    texts += [t for a in fig.axes for t in (a.title, a.xaxis.label, a.yaxis.label) if t.get_text()]
+    for t in texts:  # the titles, axis labels and legend entries all inside the figure
+        e = t.get_window_extent(renderer)
+        box = fig.bbox
+        assert box.x0 - 1 <= e.x0 and e.x1 <= box.x1 + 1 and box.y0 - 1 <= e.y0 and e.y1 <= box.y1 + 1, t.get_text()
