@@ -10,6 +10,8 @@
 * the manager's own iteration state (``manager/<name>``, e.g. the relay's last Gamma data) and
   the iteration-log rows (``iterations``);
 * what the recorder keeps beyond the snapshots (``recorder/<name>``: a fracture run's damage samples).
+* an adaptive run (``schwarz.adaptive``): its moves so far (meta ``adaptive``, ``x_interface_right``,
+  ``adaptations``; ``manager/adapt/...``), replayed on resume (:mod:`~pdfe.coupling_manager.adaptive_restart`).
 
 Nothing is pickled (``np.load(..., allow_pickle=False)``); the file is written under a temporary
 name and renamed, so a run stopped while writing keeps the previous checkpoint.

@@ -4,6 +4,7 @@ repartition op, the direct path set up again after each move): bitwise alike, th
 and run.log, the PD share and PD region in result.npz, the crack tip within delta of full PD's."""
 
 import json
+import math
 import signal
 
 import numpy as np
@@ -79,32 +80,33 @@ def test_the_adaptations_are_in_metrics_and_the_log_and_the_crack_follows_full_p
     assert np.array_equal(first, region[0])  # the PD region in the VTK series too
 
 
-#: the interrupted runs stop after this step (restart files every 40 steps): after the moves at 32, 72, 112 and
-#: before the one at 152; the in-process one stops at 112 itself, whose restart file precedes that step's move
-STOP = {"processes": 120, "inproc": 112}
+#: the interrupted runs (transport, the step they stop after; restart files every 40 steps): over ZeroMQ after the
+#: moves at 32, 72, 112 and before the one at 152; in process at 112 itself (its restart file precedes that step's
+#: move), and after the last move (PD to the right edge, no right FE any more)
+STOPS = {"processes-120": ("processes", 120), "inproc-112": ("inproc", 112), "inproc-160": ("inproc", 160)}
 
 
 @pytest.fixture(scope="module")
 def stopped(tmp_path_factory):
-    """Per transport, the directory of a run stopped as SIGTERM stops it, by an event: the manager's stop request
-    made when step STOP is committed (no signal timing), its restart file of that step written."""
+    """Per STOPS entry, the directory of a run stopped as SIGTERM stops it, but by an event: the manager's stop
+    request made when that step is committed (no signal timing); its restart file of that step written."""
     from pdfe.coupling_manager.api import RunFailed
     from pdfe.coupling_manager.recording import RunControl
 
     real, out = RunControl.settled, {}
-    for solvers, stop in STOP.items():
+    for key, (solvers, stop) in STOPS.items():
 
         def settled(self, step, last=False, stop=stop):
             if step == stop:
                 self.request_stop(signal.SIGTERM)
             real(self, step, last)
 
-        d = tmp_path_factory.mktemp(f"stop-{solvers}") / "run"
+        d = tmp_path_factory.mktemp(f"stop-{key}") / "run"
         with pytest.MonkeyPatch.context() as mp:
             mp.setattr(RunControl, "settled", settled)
             with pytest.raises(RunFailed, match=f"after time step {stop}"):
                 pdfe.run(reduced(), "schwarz", transport={"solvers": solvers}, out=d, checkpoint_every=40)
-        out[solvers] = d
+        out[key] = d
     return out
 
 
@@ -119,29 +121,30 @@ def _same_run(a, b):
         assert a.metrics[k] == b.metrics[k], k
 
 
-@pytest.mark.parametrize("solvers", list(STOP))
-def test_a_run_stopped_after_moves_resumes_bitwise(both, stopped, solvers, capsys):
+@pytest.mark.parametrize("key", list(STOPS))
+def test_a_run_stopped_after_moves_resumes_bitwise(both, stopped, key, capsys):
     """The restart file of a moved band (both states of the moved shapes, the moves so far): ``pdfe run --resume``
     over ZeroMQ (two fresh solver processes; the moves replayed by the repartition op, then the states set) and
     pdfe.run in process both end bitwise where the uninterrupted run ends."""
     from pdfe.coupling_manager.results import read_result
 
-    d = stopped[solvers]
+    (solvers, stop), d = STOPS[key], stopped[key]
     with np.load(d / "checkpoint.npz") as z:
         meta = json.loads(str(z["meta"]))
         moves = z["manager/adapt/moves"]
-        before = [m["step"] for m in both[solvers][0].metrics["adaptations"] if m["step"] < STOP[solvers]]
-        assert meta["step"] == STOP[solvers] and meta["adaptive"] is True and moves[:, 1].tolist() == before
-        assert meta["x_interface_right"] == moves[-1, 4] and len(before) >= 2  # x_Ib of the last move
+        before = [m["step"] for m in both[solvers][0].metrics["adaptations"] if m["step"] < stop]
+        assert meta["step"] == stop and meta["adaptive"] is True and moves[:, 1].tolist() == before
+        x_ib = math.inf if meta["x_interface_right"] is None else meta["x_interface_right"]  # None: the right edge
+        assert x_ib == moves[-1, 4] and len(before) >= 2  # x_Ib of the last move
     assert json.loads((d / "metrics.json").read_text())["status"] == "interrupted"
     if solvers == "processes":
         assert main(["run", "--resume", str(d), "--quiet"]) == 0, capsys.readouterr().err
         resumed = read_result(d)
     else:
         resumed = pdfe.run(reduced(), "schwarz", transport={"solvers": solvers}, out=d, overwrite=True, resume=d)
-    assert resumed.metrics["resumed_from_step"] == STOP[solvers] and resumed.metrics["status"] == "ok"
+    assert resumed.metrics["resumed_from_step"] == stop and resumed.metrics["status"] == "ok"
     _same_run(both[solvers][0], resumed)
-    after = [m for m in resumed.metrics["adaptations"] if m["step"] >= STOP[solvers]]
+    after = [m for m in resumed.metrics["adaptations"] if m["step"] >= stop]
     assert (d / "run.log").read_text().count("adaptation at t =") == len(after)  # a replayed move is none
 
 
@@ -202,9 +205,9 @@ def test_a_restart_file_whose_moves_or_shapes_do_not_fit_is_refused(stopped, tmp
     replayed solvers; refused with exit 2 naming the field, its value and what is valid; nothing written."""
     change, words = BAD[bad]
     if bad == "the shapes of fewer moves":  # x_Ib of the meta the first move's: consistent, but not the states
-        with np.load(stopped["inproc"] / "checkpoint.npz") as z:
+        with np.load(stopped["inproc-112"] / "checkpoint.npz") as z:
             change = {**change, "x_interface_right": float(z["manager/adapt/moves"][0, 4])}
-    d = _tampered(stopped["inproc"], tmp_path / "r", **change)
+    d = _tampered(stopped["inproc-112"], tmp_path / "r", **change)
     before = {p.name: p.read_bytes() for p in d.iterdir()}
     assert main(["run", "--resume", str(d), "--quiet", "--transport", "inproc"]) == 2
     err = capsys.readouterr().err
