@@ -18,10 +18,12 @@ the right edge), ``adaptations`` their count; arrays under ``manager/adapt/``):
 
 Nothing is trusted: :func:`moves_of` checks the moves against the case before anything is launched (shape,
 whole steps at the rule's checks before the checkpoint's step, one per check, t = step dt, each move from the
-last one's x_Ib to a larger one starting at the case's ``coupling.x_interface_right``, x_Ib of the meta that of
-the last move, the share history's length and range); the replay is checked by the solvers as any move is, and
-:func:`check_states` compares each state array with the replayed solver's (``state_get``) before ``state_set``.
-A refusal is a ValueError naming the field, the value and what would be valid (exit 2), before any state is set.
+last one's x_Ib to a larger one starting at the case's ``coupling.x_interface_right``, x_Ib the rule's decision
+for the recorded damage front, the energy change that of the energies, x_Ib of the meta that of the last move,
+the share history's length and range); the replay is checked by the solvers as any move is, its element and node
+counts against the recorded ones, and :func:`check_states` compares each state array with the replayed solver's
+(``state_get``) before ``state_set``. A refusal is a ValueError naming the field, the value and what would be
+valid (exit 2), before any state is set.
 """
 
 from __future__ import annotations
@@ -130,6 +132,22 @@ def moves_of(cp, case) -> list[dict]:
                 f"has adaptation {i} moving x_Ib from {a!r} to {b!r} m: valid is a move from {want!r} m "
                 "(coupling.x_interface_right, then each move's x_Ib) to a larger x"
             )
+    for i in range(k):  # the rule's decision (AdaptRule.decide) and the energies as the run computed them
+        front, to, fr = col["front"][i], col["x_right_to"][i], col["x_right_from"][i]
+        e0, e1, rel = col["energy_before"][i], col["energy_after"][i], col["energy_change_rel"][i]
+        decided = (to == front + rule.margin) if math.isfinite(to) else (front + rule.margin > rule.x_max)
+        if not decided or front < fr - rule.threshold:
+            raise _refuse(
+                f"has adaptation {i} with the damage front at x = {float(front)!r} m and x_Ib {float(fr)!r} -> "
+                f"{float(to)!r} m: valid is a front within schwarz.adapt_threshold = {rule.threshold} m of x_Ib and "
+                f"x_Ib then the front + schwarz.adapt_margin = {rule.margin} m (inf past {rule.x_max} m)"
+            )
+        if e0 < 0 or e1 < 0 or col["seconds"][i] < 0 or rel != ((e1 - e0) / e0 if e0 else 0.0):
+            raise _refuse(
+                f"has adaptation {i} with energy_before {float(e0)!r}, energy_after {float(e1)!r}, "
+                f"energy_change_rel {float(rel)!r}, seconds {float(col['seconds'][i])!r}: valid are energies >= 0 J, "
+                "energy_change_rel = (after - before) / before, seconds >= 0"
+            )
     last = (None if math.isinf(col["x_right_to"][-1]) else float(col["x_right_to"][-1])) if k else x0
     if meta.get("x_interface_right", "missing") != last:
         raise _refuse(
@@ -189,6 +207,13 @@ def replay(sw, moves: list[dict]) -> list[tuple[int, list]]:
                 f"--resume: {FILE}'s adaptation {i} (step {mv['step']}, x_Ib {mv['x_right_from']} -> "
                 f"{mv['x_right_to']} m) cannot be made again on the case's solvers: {err}"
             ) from None
+        n_el, n_pd = int(np.asarray(tr["elements"]).size), pd.info.n_nodes - sw.pd_info.n_nodes
+        if (n_el, n_pd) != (mv["elements"], mv["pd_nodes_added"]):
+            raise CouplingError(
+                f"--resume: {FILE}'s adaptation {i} (x_Ib {mv['x_right_from']} -> {mv['x_right_to']} m) says "
+                f"elements = {mv['elements']}, pd_nodes_added = {mv['pd_nodes_added']}; made again on the case's "
+                f"solvers it hands {n_el} elements and adds {n_pd} PD nodes"
+            )
         sw.case, sw.fe_info, sw.pd_info, sw.ifc = case, fe.info, pd.info, ifc
         parts.append((mv["step"], [fe.info, pd.info]))
     return parts

@@ -183,10 +183,17 @@ def _at_step(m):
     return m
 
 
+def _elements(m):
+    m = m.copy()
+    m[0, 5] = 999  # the first move handed 216 elements over
+    return m
+
+
 BAD = {
     "x_Ib": (dict(x_interface_right=0.01), "says x_interface_right = 0.01 m, but its 2 adaptations"),
     "a move's x_Ib": (dict(manager__adapt__moves=_shift), "has adaptation 1 moving x_Ib from"),
     "a move off the checks": (dict(manager__adapt__moves=_at_step), "has adaptation 0 at step 33: valid are"),
+    "a move's element count": (dict(manager__adapt__moves=_elements), "made again on the case's solvers it hands 216"),
     "the shapes of fewer moves": (
         dict(
             adaptations=1,
@@ -264,3 +271,43 @@ def test_pdfe_plot_draws_the_pd_region_at_each_adaptation_over_the_damage_and_th
         e = t.get_window_extent(renderer)
         box = fig.bbox
         assert box.x0 - 1 <= e.x0 and e.x1 <= box.x1 + 1 and box.y0 - 1 <= e.y0 and e.y1 <= box.y1 + 1, t.get_text()
+
+
+def test_seeded_fuzzing_of_the_moves_only_ever_refuses_them(stopped):
+    """300 seeded mutations of the adaptive members of a valid restart file (a meta entry, an array's shape, dtype
+    or one value): each is accepted unchanged in meaning or refused with ValueError, never another exception."""
+    import random
+
+    from pdfe.coupling_manager import checkpoint as ckpt
+    from pdfe.coupling_manager.adaptive_restart import moves_of
+
+    cp, case = ckpt.load(stopped["inproc-112"]), reduced()
+    good = moves_of(cp, case)
+    rng = random.Random(20261222)
+    odd = [None, "x", -1, 0, 1e300, math.inf, math.nan, -0.0, 33, 2**63, [1, 2], {"a": 1}, True]
+    refused = 0
+    for i in range(300):
+        meta, man = dict(cp.meta), {k: v.copy() for k, v in cp.manager.items()}
+        kind = rng.choice(["meta", "value", "shape", "dtype", "drop"])
+        name = rng.choice(["adapt/moves", "adapt/share_t", "adapt/share"])
+        if kind == "meta":
+            meta[rng.choice(["adaptive", "x_interface_right", "adaptations"])] = rng.choice(odd)
+        elif kind == "value":
+            a = man[name].reshape(-1)
+            a[rng.randrange(a.size)] = rng.choice([v for v in odd if isinstance(v, float | int) and v is not True])
+        elif kind == "shape":
+            man[name] = np.zeros(tuple(rng.choice([0, 1, 2, 3, 11, 12]) for _ in range(rng.randrange(0, 3))))
+        elif kind == "dtype":
+            man[name] = man[name].astype(rng.choice([np.int64, np.float32, np.bool_, np.uint8]))
+        else:
+            del man[name]
+        bad = ckpt.Checkpoint(meta, cp.states, cp.histories, manager=man)
+        try:
+            got = moves_of(bad, case)
+        except ValueError:
+            refused += 1
+            continue
+        free = ("seconds", "elements", "pd_nodes_added")  # a wall time; counts the replay compares with its own
+        strip = [[{k: v for k, v in m.items() if k not in free} for m in ms] for ms in (got, good)]
+        assert strip[0] == strip[1], f"mutation {i} ({kind} {name}) changed the moves it accepted"
+    assert refused >= 200
