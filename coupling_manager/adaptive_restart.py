@@ -182,6 +182,8 @@ def replay(sw, moves: list[dict]) -> list[tuple[int, list]]:
     recorded move by the protocol op ``repartition`` (offer, accept, commit, settle, as a run sends it), the
     manager's maps rebuilt. Returns the partitions' descriptions ([(the step of the move that made it, -1 for
     the start), [FE info, PD info]]); CouplingError when a solver refuses a move."""
+    import time
+
     from pdfe.coupling_manager.adaptive import EDGE
     from pdfe.coupling_manager.layouts import layout_of
     from pdfe.protocols.transport.failure import SolverFailure
@@ -190,6 +192,7 @@ def replay(sw, moves: list[dict]) -> list[tuple[int, list]]:
 
     fe, pd = sw.fe, sw.pd
     parts = [(-1, [sw.fe_info, sw.pd_info])]
+    t0 = time.perf_counter()
     for i, mv in enumerate(moves):
         target = math.inf if mv["x_right_to"] is None else mv["x_right_to"]
         x_w = EDGE if math.isinf(target) else float(target)
@@ -216,6 +219,14 @@ def replay(sw, moves: list[dict]) -> list[tuple[int, list]]:
             )
         sw.case, sw.fe_info, sw.pd_info, sw.ifc = case, fe.info, pd.info, ifc
         parts.append((mv["step"], [fe.info, pd.info]))
+    if moves:
+        x = sw.case.coupling.x_interface_right
+        sw.log.info(
+            "resuming an adaptive run: its %d moves made again (x_Ib now %s), %.3f s",
+            len(moves),
+            "the right edge" if x is None else f"{x:.6g} m",
+            time.perf_counter() - t0,
+        )
     return parts
 
 
