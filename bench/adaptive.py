@@ -1,11 +1,12 @@
 """The adaptive PD zone against full PD on the crack-branching plate, one run each (docs/adaptive.md).
 
     python bench/adaptive.py                      # SPEC's plate (m = 3): full PD, then adaptive in process
-    python bench/adaptive.py --large              # the plate twice as long and high (the same notch and load)
+    python bench/adaptive.py --large              # the case crack_branching_large (twice as long and high)
     python bench/adaptive.py --set schwarz.adapt_margin=0.012     # any case override
     python bench/adaptive.py --behind 0.006 --ahead 0.003         # the starting band around the notch tip (m)
 
-The adaptive run starts with PD on the band [tip - behind, tip + ahead] (FE on both sides) and moves its right
+The adaptive run starts with PD on the band [tip - behind, tip + ahead] (FE on both sides; default: the case's
+band, crack_branching_large's [-56, -47] mm, or 6 mm behind and 3 mm ahead of the tip) and moves its right
 interface ahead of the damage (``coupling_manager.adaptive.run_adaptive``, both solvers in this process). Prints the
 load average, the loop times (``loop_seconds``: the time stepping with the damage samples and the moves, without
 building the solvers) and their ratio, every adaptation (time, where to, elements handed over, energy change, its
@@ -22,13 +23,6 @@ import os
 import pdfe
 from pdfe.cases import load_case
 
-#: the plate twice as long and twice as high, the same 50 mm notch from the left edge and the same load
-LARGE = [
-    "geometry.Lx=0.2",
-    "geometry.Ly=0.08",
-    "geometry.origin=[-0.1,-0.04]",
-    "cracks=[{x0=-0.1,y0=0.0,x1=-0.05,y1=0.0}]",
-]
 SHOWN = [
     ("crack_initiation_time", 1e6, "us"),
     ("crack_branching_time", 1e6, "us"),
@@ -48,25 +42,23 @@ COMPARED = [
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--large", action="store_true", help="the plate twice as long and high")
-    ap.add_argument("--behind", type=float, default=0.006, help="the band's left interface behind the tip (m)")
-    ap.add_argument("--ahead", type=float, default=0.003, help="the band's right interface ahead of the tip (m)")
+    ap.add_argument("--large", action="store_true", help="the case crack_branching_large (twice as long and high)")
+    ap.add_argument("--behind", type=float, default=None, help="the band's left interface behind the tip (m)")
+    ap.add_argument("--ahead", type=float, default=None, help="the band's right interface ahead of the tip (m)")
     ap.add_argument("--set", action="append", default=[], help="a case override KEY=VALUE")
     args = ap.parse_args()
     from pdfe.coupling_manager.adaptive import run_adaptive
     from pdfe.coupling_manager.plate_metrics import fracture_comparison
 
-    base = (LARGE if args.large else []) + args.set
-    tip = max(max(c.x0, c.x1) for c in load_case("crack_branching", base).cracks)
-    case = load_case(
-        "crack_branching",
-        base
-        + [
-            f"coupling.x_interface={tip - args.behind}",
-            f"coupling.x_interface_right={tip + args.ahead}",
-            "schwarz.adaptive=true",
-        ],
-    )
+    name = "crack_branching_large" if args.large else "crack_branching"
+    plain = load_case(name, args.set)
+    tip = max(max(c.x0, c.x1) for c in plain.cracks)
+    cp, band = plain.coupling, []
+    if args.behind is not None or cp.x_interface_right is None:
+        band.append(f"coupling.x_interface={tip - (0.006 if args.behind is None else args.behind)}")
+    if args.ahead is not None or cp.x_interface_right is None:
+        band.append(f"coupling.x_interface_right={tip + (0.003 if args.ahead is None else args.ahead)}")
+    case = load_case(name, args.set + band + ["schwarz.adaptive=true"])
     print(
         f"load average {os.getloadavg()[0]:.2f}; plate {case.geometry.Lx * 1e3:.0f} x {case.geometry.Ly * 1e3:.0f} mm"
     )

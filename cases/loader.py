@@ -35,6 +35,7 @@ BUILTIN = {
         "plate_wave",
         "plate_point_source",
         "crack_branching",
+        "crack_branching_large",
         "crack_mode_I",
     )
 }

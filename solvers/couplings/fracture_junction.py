@@ -170,6 +170,83 @@ def _bond_weights(zw: ZoneWeights, x: np.ndarray, bonds: PlateBonds, dx: float) 
     return zw.bond(np.abs(p), xmid)
 
 
+@functools.lru_cache(maxsize=8)
+def _axes(key: tuple) -> tuple[np.ndarray, np.ndarray]:
+    from types import SimpleNamespace
+
+    from pdfe.solvers.plate.fracture_case import plate_grid
+
+    x0, y0, Lx, Ly, dx, grid = key
+    geo = SimpleNamespace(x0=x0, y0=y0, Lx=Lx, Ly=Ly)
+    xall = plate_grid(SimpleNamespace(geometry=geo, pd=SimpleNamespace(dx=dx, grid=grid)))
+    ny = int(round(Ly / dx))
+    cols, rows = xall[::ny, 0].copy(), xall[:ny, 1].copy()
+    cols.setflags(write=False)
+    rows.setflags(write=False)
+    return cols, rows
+
+
+def grid_axes(case) -> tuple[np.ndarray, np.ndarray]:
+    """(columns, rows) (m) of the case's PD grid (``plate_grid``: node k is (columns[k // ny], rows[k % ny])),
+    computed once per grid in a process (read-only arrays): a moving band asks for its layout often."""
+    g, pd = case.geometry, case.pd
+    return _axes((g.x0, g.y0, g.Lx, g.Ly, pd.dx, pd.grid))
+
+
+_GRID_BONDS: dict[tuple, PlateBonds] = {}
+
+
+def grid_bonds(case) -> PlateBonds:
+    """The bonds of the case's whole PD grid (``plate_grid``'s order, sorted by (i, j), beta of ``pd.partial_areas``,
+    g = 1), found once per grid in a process (the last two kept): every band's bonds are a range of them."""
+    from pdfe.solvers.plate.fracture_case import plate_grid
+
+    g, pd = case.geometry, case.pd
+    key = (g.x0, g.y0, g.Lx, g.Ly, pd.dx, pd.horizon_factor, pd.partial_areas, pd.grid)
+    if key not in _GRID_BONDS:
+        while len(_GRID_BONDS) >= 2:
+            _GRID_BONDS.pop(next(iter(_GRID_BONDS)))
+        _GRID_BONDS[key] = find_bonds(plate_grid(case), pd.dx, pd.horizon_factor * pd.dx, None, pd.partial_areas)
+    return _GRID_BONDS[key]
+
+
+def band_bonds(case, n0: int, n1: int) -> PlateBonds:
+    """The bonds among the grid nodes n0 .. n1 - 1 (a band of whole columns), indices from 0: those of
+    :func:`grid_bonds` with both ends in the range, in its order (what ``find_bonds`` on those nodes gives: the same
+    pairs, sorted alike, the same xi, length and beta bit for bit)."""
+    b = grid_bonds(case)
+    lo, hi = np.searchsorted(b.i, [n0, n1])
+    sel = lo + np.flatnonzero(b.j[lo:hi] < n1)
+    return PlateBonds(b.i[sel] - n0, b.j[sel] - n0, b.xi[sel], b.length[sel], b.beta[sel], b.g[sel])
+
+
+def _band_bond_weights(zw: ZoneWeights, x: np.ndarray, bonds: PlateBonds, dx: float, x_I: float, x_Ib: float):
+    """:func:`_bond_weights` of a band's bonds (x_Ib = inf: a one-sided junction's), evaluated only for bonds whose
+    box averages reach a zone: between x_I + R and x_Ib - R (R = (P^2 / 4 + 2) dx, beyond the averages' reach)
+    every sample of the weight function is 1 and :meth:`ZoneWeights.bond` gives exactly 1."""
+    xmid = 0.5 * (x[bonds.i, 0] + x[bonds.j, 0])
+    reach = (0.25 * zw.P * zw.P + 2.0) * dx
+    near = np.flatnonzero((xmid <= x_I + reach) | (xmid >= x_Ib - reach))
+    w = np.ones(bonds.n)
+    p = np.rint(bonds.xi[near, 0] / dx).astype(np.int64)
+    w[near] = zw.bond(np.abs(p), xmid[near])
+    return w
+
+
+def _crossing(x: np.ndarray, bonds: PlateBonds, segments) -> np.ndarray:
+    """``crossing_bonds`` of the bonds (mask), tested only for the bonds whose left end lies left of a segment's
+    right end (plus a bond length): with the nodes ordered by x and the bonds by i (a grid's, :func:`band_bonds`)
+    those are the first bonds."""
+    from pdfe.solvers.plate.cracks import crossing_bonds
+
+    x_end = max(max(a[0], b[0]) for a, b in segments) + (float(bonds.length.max()) if bonds.n else 0.0)
+    ordered = bonds.n and np.all(np.diff(x[:, 0]) >= 0) and np.all(np.diff(bonds.i) >= 0)
+    stop = int(np.searchsorted(bonds.i, np.searchsorted(x[:, 0], x_end, side="right"))) if ordered else bonds.n
+    out = np.zeros(bonds.n, dtype=bool)
+    out[:stop] = crossing_bonds(x, bonds.i[:stop], bonds.j[:stop], segments)
+    return out
+
+
 def fracture_zone_start(columns: np.ndarray, zw: ZoneWeights, dx: float, m: float, partial_areas: bool = True) -> int:
     """Index of the fine column x_a among ``columns`` (m, increasing, spacing dx): the leftmost node of a bond of
     positive weight (from the bonds of a strip of rows one horizon high)."""
@@ -343,7 +420,6 @@ def fracture_layout(case, x_right: float | None = None) -> FractureLayout:
     ValueError naming the fields when the junction does not fit the plate. ``x_right`` (m; default
     ``coupling.x_interface_right``): the right interface x_Ib of a PD band with FE on both sides (None: PD to the
     plate's right edge)."""
-    from pdfe.solvers.plate.fracture_case import plate_grid
 
     g, pd, cp = case.geometry, case.pd, case.coupling
     if x_right is None:
@@ -355,9 +431,7 @@ def fracture_layout(case, x_right: float | None = None) -> FractureLayout:
     if g.fixed_x0:
         raise ValueError("the graded fracture junction takes free edges (geometry.fixed_edge = 'none')")
     dx, dxf = pd.dx, case.fe.dx
-    xall = plate_grid(case)
-    ny = int(round(g.Ly / dx))
-    cols, rows = xall[::ny, 0], xall[:ny, 1]
+    cols, rows = grid_axes(case)
     zw = zone_weights(cp.x_interface, cp.zone_length, dx, pd.horizon_factor, cp.zone_profile)
     ia = fracture_zone_start(cols, zw, dx, pd.horizon_factor, pd.partial_areas)
     x_a = float(cols[ia])
@@ -380,12 +454,20 @@ def _band_ends(key: tuple, partial_areas: bool) -> tuple[int, int]:
     layout is asked for by both sides and every check of a move."""
     cols, x_I, x_Ib, length, dx, m, profile = key
     zw = band_weights(x_I, x_Ib, length, dx, m, profile)
-    return fracture_band_columns(np.asarray(cols), zw, dx, m, partial_areas)
+    cols = np.asarray(cols)
+    # the columns near the two fades only: the bonds that give the ends lie there, their weights are those of the
+    # whole row of columns (a bond's weight depends on its midpoint and x-extent)
+    P = int(math.floor(m + 0.5))
+    reach = (2.0 * m + 0.25 * P * P + 4.0) * dx
+    fade = 0.25 * P * (P - 1) * dx + length + reach
+    near = (np.abs(cols - x_I) <= fade) | (np.abs(cols - x_Ib) <= fade)
+    sub = np.flatnonzero(near)
+    ia, ib = fracture_band_columns(cols[sub], zw, dx, m, partial_areas)
+    return int(sub[ia]), int(sub[ib])
 
 
 def _band_layout(case, x_Ib: float) -> FractureLayout:
     """The layout of a PD band [x_a, x_b] (FE on both sides) with interfaces x_I = coupling.x_interface, x_Ib."""
-    from pdfe.solvers.plate.fracture_case import plate_grid
 
     g, pd, cp = case.geometry, case.pd, case.coupling
     if pd.grid != "cells":
@@ -400,9 +482,7 @@ def _band_layout(case, x_Ib: float) -> FractureLayout:
             f"coupling.x_interface = {cp.x_interface} m: the band's two zones would overlap; valid: > "
             f"{cp.x_interface + 2 * delta + 2 * cp.zone_length:.6g} m"
         )
-    xall = plate_grid(case)
-    ny = int(round(g.Ly / dx))
-    cols, rows = xall[::ny, 0], xall[:ny, 1]
+    cols, rows = grid_axes(case)
     zw = band_weights(cp.x_interface, x_Ib, cp.zone_length, dx, pd.horizon_factor, cp.zone_profile)
     key = (tuple(cols.tolist()), cp.x_interface, x_Ib, cp.zone_length, dx, pd.horizon_factor, cp.zone_profile)
     ia, ib = _band_ends(key, pd.partial_areas)
@@ -438,7 +518,6 @@ def build_fracture_junction(case, D_fe: np.ndarray | None = None, x_right: float
     ``coupling.x_interface_right``): a PD band [x_a, x_b] with a mirrored junction and FE right of x_b too."""
     import skfem as fem
 
-    from pdfe.solvers.plate.cracks import crossing_bonds
     from pdfe.solvers.plate.fe import assemble, plane_stress_D
     from pdfe.solvers.plate.fracture_case import crack_segments, no_fail_nodes, plate_grid
 
@@ -455,11 +534,11 @@ def build_fracture_junction(case, D_fe: np.ndarray | None = None, x_right: float
     mesh0 = fem.MeshQuad.init_tensor(xs_c, ys_c)
     p, t, split = _split_coarse(case, mesh0.p, mesh0.t, lay)
     n_left = p.shape[1]
-    if lay.band:  # the right coarse mesh, appended: its first column is x_b
-        mesh_r = fem.MeshQuad.init_tensor(lay.xs_r, ys_c)
-        p, t = np.hstack([p, mesh_r.p]), np.hstack([t, mesh_r.t + n_left])
-    cmesh = fem.MeshQuad(np.ascontiguousarray(p), np.ascontiguousarray(t))
-    Kc, Mc, cbasis = assemble(cmesh, mat.E, mat.rho, h, mat.nu, D)
+    if lay.band:  # the right coarse mesh, appended (its first column is x_b): both from pieces assembled once
+        Kc, mc, loads, p_r = _band_coarse(case, lay, p, t, D)
+        p = np.hstack([p, p_r])
+    else:
+        Kc, mc, loads = _mesh_pieces(case, p, t, D)
     nc = p.shape[1]
     lower_of = {int(u): int(lo) for u, lo in split}
     col_struct = (xs_c.size - 1) * (nyc + 1) + np.arange(nyc + 1)  # the structured coarse column x_a, by y
@@ -493,7 +572,14 @@ def build_fracture_junction(case, D_fe: np.ndarray | None = None, x_right: float
     om = zw.omega(cols[:-1] + 0.5 * dx)
     segments = crack_segments(case)
     Gc = sp.csr_matrix((np.ones(2 * nc), (np.arange(2 * nc), np.arange(2 * nc))), shape=(2 * nc, 2 * ng))
-    K_fe = sp.csr_matrix(Gc.T @ Kc @ Gc)
+    if lay.band:  # the coarse dofs are the first: K_fe is Kc with empty rows and columns appended
+        K_fe = sp.csr_matrix(
+            (Kc.data.copy(), Kc.indices.copy(), np.concatenate([Kc.indptr, np.full(2 * (ng - nc), Kc.indptr[-1])])),
+            shape=(2 * ng, 2 * ng),
+        )
+        K_fe.eliminate_zeros()  # as the product of the one-sided junction
+    else:
+        K_fe = sp.csr_matrix(Gc.T @ Kc @ Gc)
     if lay.band:  # the quads of both zones (weight 1 - omega > 0), a mesh each: PMB columns c0 .. c1 of the band
         active = np.flatnonzero(om[ia : lay.ib] < 1.0)
         mid = 0.5 * (lay.ib - ia)
@@ -521,23 +607,27 @@ def build_fracture_junction(case, D_fe: np.ndarray | None = None, x_right: float
     m_p[: 2 * ny] *= 0.5
     if lay.band:
         m_p[2 * (ny + nf) :] *= 0.5
-    mass = Gc.T @ np.asarray(Mc.sum(axis=1)).ravel() + T.T @ m_p
+    mass = Gc.T @ mc + T.T @ m_p
     # -- bonds of the PD nodes, weighted, pre-cracked, no-fail -------------------------------------------------
     delta = m * dx
-    bonds = find_bonds(xp, dx, delta, None, pd.partial_areas)
-    wb = _bond_weights(zw, xp, bonds, dx)
+    # a range of the whole grid's bonds (the PD nodes are whole columns of it), weighted near the zones only
+    n0 = lay.ia * ny
+    if not np.array_equal(xp, xall[n0 : n0 + xp.shape[0]]):
+        raise RuntimeError("the junction's PD nodes are not a range of the plate's grid")
+    bonds = band_bonds(case, n0, n0 + xp.shape[0])
+    wb = _band_bond_weights(zw, xp, bonds, dx, x_I, lay.x_Ib if lay.band else math.inf)
     keep = wb > 0
     bonds = bonds.subset(keep).with_g(wb[keep])
     if np.any(bonds.g[bonds.i < ny] >= 1.0) or np.any(bonds.g[bonds.j >= ny + nf] >= 1.0):
         raise RuntimeError("a bond of a tied column has weight 1: the zone must end inside the PD region")
     states = np.zeros(bonds.n, dtype=np.uint8)
     if segments:
-        states[crossing_bonds(xp, bonds.i, bonds.j, segments)] |= BROKEN
+        states[_crossing(xp, bonds, segments)] |= BROKEN
     nofail = np.zeros(xp.shape[0], dtype=bool)
     nofail[no_fail_nodes(case, xp)] = True
     states[nofail[bonds.i] | nofail[bonds.j] | (bonds.g < 1.0)] |= NO_FAIL
     # -- tractions ---------------------------------------------------------------------------------------------
-    f_fe, f_pd, ramp = _tractions(case, cmesh, cbasis, xp[ny : ny + nf], col_struct, ng, col_right)
+    f_fe, f_pd, ramp = _tractions(case, loads, nc, xp[ny : ny + nf], col_struct, ng, col_right)
     shared = np.zeros(ng, dtype=bool)
     shared[column] = True
     m_fe = np.zeros(2 * ng)
@@ -577,38 +667,148 @@ def build_fracture_junction(case, D_fe: np.ndarray | None = None, x_right: float
     )
 
 
-def _tractions(case, cmesh, cbasis, xf: np.ndarray, col_struct: np.ndarray, ng: int, col_right=None):
+def _facet_loads(case, mesh, basis) -> list:
+    """Per edge traction of the case (its order) the load (N, [n nodes, 2]) of scikit-fem's ``FacetBasis`` on the
+    facets of ``mesh`` on that edge; None where the mesh has none there."""
+    import skfem as fem
+
+    from pdfe.cases.plate import EDGES
+
+    g = case.geometry
+    bounds = {"left": g.x0, "right": g.x0 + g.Lx, "bottom": g.y0, "top": g.y0 + g.Ly}
+    tol = 1e-9 * g.Lx
+    out = []
+    for tr in case.loading.tractions or []:
+        axis, _ = EDGES[tr.edge]
+        at = bounds[tr.edge]
+        facets = mesh.facets_satisfying(lambda x, a=axis, v=at: np.abs(x[a] - v) < tol)
+        if not facets.size:
+            out.append(None)
+            continue
+        fb = fem.FacetBasis(mesh, basis.elem, facets=facets, intorder=3)
+
+        @fem.LinearForm
+        def load(v, w, s=tr.sigma):
+            return s * g.h * (v[0] * w.n[0] + v[1] * w.n[1])
+
+        out.append(fem.asm(load, fb).reshape(-1, 2))
+    return out
+
+
+_PIECES: dict[tuple, tuple] = {}
+
+
+def _mesh_pieces(case, p: np.ndarray, t: np.ndarray, D: np.ndarray, cache: bool = True):
+    """(K (N/m, csr, sorted indices), lumped mass (kg per dof: consistent mass row sums), facet loads
+    (:func:`_facet_loads`)) of the quad mesh (p [2, n] m, t [4, m]); ``cache``: kept per mesh, material and loads
+    in this process (the last four): a band's left coarse mesh and the regular right one do not change in a move."""
+    import skfem as fem
+
+    from pdfe.solvers.plate.fe import assemble
+
+    mat, g = case.material, case.geometry
+    key = (p.tobytes(), t.tobytes(), D.tobytes(), mat.E, mat.rho, mat.nu, g.h, g.x0, g.y0, g.Lx, g.Ly)
+    key += tuple((tr.edge, tr.sigma) for tr in case.loading.tractions or [])
+    if cache and key in _PIECES:
+        return _PIECES[key]
+    mesh = fem.MeshQuad(np.ascontiguousarray(p), np.ascontiguousarray(t))
+    K, M, basis = assemble(mesh, mat.E, mat.rho, g.h, mat.nu, D)
+    K.sort_indices()
+    out = (K, np.asarray(M.sum(axis=1)).ravel(), _facet_loads(case, mesh, basis))
+    if cache:
+        while len(_PIECES) >= 4:
+            _PIECES.pop(next(iter(_PIECES)))
+        _PIECES[key] = out
+    return out
+
+
+def _band_coarse(case, lay: FractureLayout, p_left: np.ndarray, t_left: np.ndarray, D: np.ndarray):
+    """(K (N/m, csr on both coarse meshes' dofs), lumped mass (kg per dof), facet loads, the right mesh's nodes
+    [2, n] (m)) of a band's coarse meshes, the left one's nodes first. The left mesh and the **regular right mesh**
+    (the columns x1 - k fe.dx of the whole plate) are assembled once in a process (:func:`_mesh_pieces`); a band's
+    right mesh [x_b, x1 - k fe.dx, ..., x1] takes its first two columns' rows (stiffness, mass, loads) from a
+    mesh of its first two elements' columns, assembled here (every element of those nodes is in it), and every
+    other row from the regular mesh's (the same elements): a move assembles two columns of elements, not the mesh."""
+    g, dxf = case.geometry, case.fe.dx
+    x1 = g.x0 + g.Lx
+    xs_r, ys = lay.xs_r, lay.ys_c
+    ny1 = ys.size
+    kmax = int(math.ceil(g.Lx / dxf))
+    reg = -(-x1 + np.arange(kmax + 1) * dxf)[::-1]  # coarse_columns_right's regular columns, bit for bit
+    k = xs_r.size - 2
+    if k < 1 or not np.array_equal(xs_r[1:], reg[kmax - k :]):
+        raise RuntimeError("the right coarse mesh's columns are not the regular columns x1 - k fe.dx")
+    kl, ml, ll = _mesh_pieces(case, p_left, t_left, D)
+    mreg = fem_tensor(reg, ys)
+    kr, mr, lr = _mesh_pieces(case, mreg.p, mreg.t, D)
+    mh = fem_tensor(xs_r[:3], ys)
+    kh, mhd, lh = _mesh_pieces(case, mh.p, mh.t, D, cache=False)
+    nh = 2 * ny1  # the head's rows: the nodes of the columns x_b and x1 - k fe.dx
+    j0 = kmax - k + 1  # the regular mesh's column of the right mesh's third one
+    r0, shift = 2 * j0 * ny1, 2 * (j0 - 2) * ny1
+    n_right = ny1 * xs_r.size
+    a0 = kh.indptr[2 * nh]
+    indptr_r = np.concatenate([kh.indptr[: 2 * nh + 1], a0 + kr.indptr[r0 + 1 :] - kr.indptr[r0]])
+    indices_r = np.concatenate([kh.indices[:a0], kr.indices[kr.indptr[r0] :] - shift])
+    data_r = np.concatenate([kh.data[:a0], kr.data[kr.indptr[r0] :]])
+    nl2 = kl.shape[0]
+    n2 = nl2 + 2 * n_right
+    K = sp.csr_matrix(
+        (
+            np.concatenate([kl.data, data_r]),
+            np.concatenate([kl.indices, indices_r + nl2]),
+            np.concatenate([kl.indptr, kl.indptr[-1] + indptr_r[1:]]),
+        ),
+        shape=(n2, n2),
+    )
+    mass = np.concatenate([ml, mhd[: 2 * nh], mr[r0:]])
+    loads = []
+    for a, b, c in zip(ll, lh, lr, strict=True):
+        if a is None and b is None and c is None:
+            loads.append(None)
+            continue
+        nl = p_left.shape[1]
+        a = np.zeros((nl, 2)) if a is None else a
+        b = np.zeros((3 * ny1, 2)) if b is None else b
+        c = np.zeros((reg.size * ny1, 2)) if c is None else c
+        loads.append(np.vstack([a, b[:nh], c[j0 * ny1 :]]))
+    return K, mass, loads, tensor_nodes(xs_r, ys)
+
+
+def fem_tensor(xs: np.ndarray, ys: np.ndarray):
+    """scikit-fem's tensor quad mesh of the columns ``xs`` and rows ``ys`` (m)."""
+    import skfem as fem
+
+    return fem.MeshQuad.init_tensor(xs, ys)
+
+
+def tensor_nodes(xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
+    """The nodes [2, n] (m) of ``fem_tensor(xs, ys)`` (its order: column by column) without building the mesh."""
+    X, Y = np.meshgrid(np.sort(xs), np.sort(ys))
+    return np.vstack((X.flatten("F"), Y.flatten("F")))
+
+
+def _tractions(case, loads: list, nc: int, xf: np.ndarray, col_struct: np.ndarray, ng: int, col_right=None):
     """(f_fe, f_pd, ramp): the case's edge tractions as forces (N per global dof; module docstring), none on the
     shared column: its coarse edge's half goes to the FE node before it, the fine column's half cell to the first
     free fine node (both sides start from rest with the column's force exchanged: a load there at t = 0 would give
     its two copies different first accelerations); a band's column x_b likewise (to the FE node after it, the half
     cell [x_b - dx/2, x_b] to the last free fine node)."""
-    import skfem as fem
-
     from pdfe.cases.plate import EDGES
 
     g, dx, h = case.geometry, case.pd.dx, case.geometry.h
-    nc = cmesh.p.shape[1]
     f_fe, f_pd = np.zeros(2 * ng), np.zeros(2 * ng)
     trs = case.loading.tractions or []
     ramps = {tr.ramp for tr in trs}
     if len(ramps) > 1:
         raise ValueError(f"edge tractions with different time profiles (ramp {sorted(ramps)} s) are not supported")
     bounds = {"left": g.x0, "right": g.x0 + g.Lx, "bottom": g.y0, "top": g.y0 + g.Ly}
-    tol = 1e-9 * g.Lx
     before = col_struct - col_struct.size  # the structured coarse column left of x_a
-    for tr in trs:
+    for tr, fc in zip(trs, loads, strict=True):
         axis, side = EDGES[tr.edge]
         at = bounds[tr.edge]
-        facets = cmesh.facets_satisfying(lambda x, a=axis, v=at: np.abs(x[a] - v) < tol)
-        if facets.size:
-            fb = fem.FacetBasis(cmesh, cbasis.elem, facets=facets, intorder=3)
-
-            @fem.LinearForm
-            def load(v, w, s=tr.sigma):
-                return s * h * (v[0] * w.n[0] + v[1] * w.n[1])
-
-            fc = fem.asm(load, fb).reshape(-1, 2)
+        if fc is not None:
+            fc = fc.copy()
             fc[before] += fc[col_struct]
             fc[col_struct] = 0.0
             if col_right is not None:
