@@ -14,12 +14,18 @@ ADAPT_EVERY, ADAPT_THRESHOLD_DELTA, ADAPT_MARGIN_DELTA = 2.5e-7, 4.0, 8.0
 @dataclass(frozen=True)
 class AdaptRule:
     """Move when the damage front comes within ``threshold`` (m) of the right interface; the new interface is the
-    front + ``margin`` (m), or the edge (inf) past ``x_max`` (m, the last interface that leaves 2 FE elements)."""
+    front + ``margin`` (m) rounded up to whole steps ``step`` (m, FE elements) from the starting interface ``base``
+    (m), or the edge (inf) past ``x_max`` (m, the last interface that leaves 2 FE elements). Moving by whole FE
+    elements makes every band's right end a translate of the first one (the same first FE element, the same
+    zone weights on the PD grid): a move can take its critical step from the last one's
+    (``solvers.plate.repartition.moved_critical_step`` checks it)."""
 
     every: int
     threshold: float
     margin: float
     x_max: float
+    step: float = 0.0
+    base: float = 0.0
 
     @classmethod
     def of(cls, case) -> AdaptRule:
@@ -37,7 +43,7 @@ class AdaptRule:
                 f"schwarz.adapt_margin = {mar} m must exceed schwarz.adapt_threshold = {thr} m (a move would trigger "
                 "the next at once)"
             )
-        return cls(every, thr, mar, x_max)
+        return cls(every, thr, mar, x_max, float(case.fe.dx), float(case.coupling.x_interface_right))
 
     def decide(self, front: float, x_right: float) -> float | None:
         """The new right interface (m; inf: to the edge) for a damage front at x = ``front`` (m; -inf: none) and the
@@ -45,4 +51,6 @@ class AdaptRule:
         if not math.isfinite(x_right) or front < x_right - self.threshold:
             return None
         new = front + self.margin
+        if self.step > 0:
+            new = self.base + math.ceil((new - self.base) / self.step - 1e-9) * self.step
         return new if new <= self.x_max else math.inf

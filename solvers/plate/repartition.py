@@ -325,44 +325,97 @@ def _map_state(old_x, old_f, new_x, tr: Transfer, fe_from: float) -> dict[str, n
 STRIP_DELTAS = 4.0
 
 
-def strip_critical_step(j, x_center: float, half_width: float) -> float:
-    """2 / omega_max (s) of the monolithic junction ``j``'s operator at rest restricted to the nodes within
-    ``half_width`` (m) of x = ``x_center`` (m), every dof free: a zone's own highest mode (it is local, a few
-    cells wide; by interlacing the strip's omega_max is at most the whole operator's)."""
+def strip_operator(j, x_center: float, half_width: float):
+    """(lumped mass (kg per dof), stiffness (N/m, csr, sorted)) of the monolithic junction ``j``'s operator at rest
+    restricted to the nodes within ``half_width`` (m; plus a quarter PD cell, so that a column on the boundary is in
+    or out alike wherever the strip lies) of x = ``x_center`` (m), in the junction's node order."""
     import scipy.sparse as sp
 
-    from pdfe.solvers.integrators.dt_cache import critical_time_step_cached
     from pdfe.solvers.plate.pd import dofs_of, stiffness_matrix
     from pdfe.solvers.plate.pmb import BROKEN
 
-    near = np.flatnonzero(np.abs(j.x[:, 0] - x_center) <= half_width)
+    near = np.flatnonzero(np.abs(j.x[:, 0] - x_center) <= half_width + 0.25 * j.dx)
     d = dofs_of(near)
     # the intact bonds' tangent of the PMB nodes near the strip only (every bond of a strip node is among them)
     reach = half_width + 1.5 * float(j.bonds.length.max())
     close = np.abs(j.pmb_x[:, 0] - x_center) <= reach
     sel = ((j.states & BROKEN) == 0) & close[j.bonds.i] & close[j.bonds.j]
     kb = stiffness_matrix(j.bonds.subset(sel), j.c, j.volume, j.pmb_x.shape[0])
-    k = sp.csr_matrix(j.K_fe + j.K_zone + j.tie.T @ kb @ j.tie)[d][:, d]
-    return critical_time_step_cached(j.mass[d], k, np.ones(d.size, dtype=bool))
+    rows = dofs_of(np.flatnonzero(close))  # the tie's rows that the strip's bonds reach
+    t_d = sp.csr_matrix(j.tie[rows][:, d])
+    k = sp.csr_matrix(j.K_fe[d][:, d] + j.K_zone[d][:, d] + t_d.T @ kb[rows][:, rows] @ t_d)
+    k.sum_duplicates()
+    k.sort_indices()
+    return j.mass[d], k
+
+
+def strip_critical_step(j, x_center: float, half_width: float) -> float:
+    """2 / omega_max (s) of :func:`strip_operator` (every dof free): a zone's own highest mode (it is local, a few
+    cells wide; by interlacing the strip's omega_max is at most the whole operator's)."""
+    from pdfe.solvers.integrators.dt_cache import critical_time_step_cached
+
+    mass, k = strip_operator(j, x_center, half_width)
+    return critical_time_step_cached(mass, k, np.ones(mass.size, dtype=bool))
+
+
+#: two strips are translates when their operators agree to this relative tolerance (structure exactly)
+TRANSLATE_RTOL = 1e-11
+
+
+def same_operator(a, b, rtol: float = TRANSLATE_RTOL) -> bool:
+    """Whether two (mass, stiffness) pairs of :func:`strip_operator` are one operator (a translate of the other): the
+    values within ``rtol`` of the largest (entries below that dropped: a sum that cancels is 0 in one strip and
+    1e-20 in the other), the same sparsity (their critical steps then agree to about rtol)."""
+    (ma, ka), (mb, kb) = a, b
+    if ma.shape != mb.shape or ka.shape != kb.shape:
+        return False
+    scale_k, scale_m = float(np.max(np.abs(ka.data), initial=0.0)), float(np.max(ma, initial=0.0))
+    if np.any(np.abs(ma - mb) > rtol * scale_m):
+        return False
+    kept = []
+    for k in (ka, kb):
+        k = k.copy()
+        k.data[np.abs(k.data) <= rtol * scale_k] = 0.0
+        k.eliminate_zeros()
+        kept.append(k)
+    ka, kb = kept
+    if ka.nnz != kb.nnz or not (np.array_equal(ka.indptr, kb.indptr) and np.array_equal(ka.indices, kb.indices)):
+        return False
+    return bool(np.all(np.abs(ka.data - kb.data) <= rtol * scale_k))
 
 
 def moved_critical_step(dt_critical: float, case, new_case) -> float:
     """The critical step (s) of the band after a move: the old one (both zones' and the interior's) or the new right
     zone's from its strip (:func:`strip_critical_step`), whichever is smaller; a move to the edge removes the right
-    zone and keeps the old value. Computed alike by both sides (the same operator, the same cache)."""
+    zone and keeps the old value. When the new strip's operator is the old band's translated (:func:`same_operator`,
+    checked: a move by whole FE elements, as the rule makes them), its critical step is the old strip's, without an
+    eigenvalue solve. Computed alike by both sides (the same operator, the same cache)."""
     from pdfe.cases.loader import case_digest
+    from pdfe.solvers.integrators.dt_cache import critical_time_step_cached
     from pdfe.solvers.plate.factory import fracture_junction
 
     key = (case_digest(new_case), dt_critical)
     if key not in _MOVED_DT:  # both sides of an in-process pair ask for it
         j = fracture_junction(new_case)
-        strip = math.inf if j.x_b is None else strip_critical_step(j, j.x_b, STRIP_DELTAS * case.delta)
+        strip = math.inf
+        if j.x_b is not None:
+            op = strip_operator(j, j.x_b, STRIP_DELTAS * case.delta)
+            old = _STRIPS.get(case_digest(case))
+            if old is not None and same_operator(old[0], op):
+                strip = old[1]
+            else:
+                strip = critical_time_step_cached(op[0], op[1], np.ones(op[0].size, dtype=bool))
+            while len(_STRIPS) >= 4:
+                _STRIPS.pop(next(iter(_STRIPS)))
+            _STRIPS[key[0]] = (op, strip)
         while len(_MOVED_DT) >= 8:
             _MOVED_DT.pop(next(iter(_MOVED_DT)))
         _MOVED_DT[key] = min(dt_critical, strip)
     return _MOVED_DT[key]
 
 
+#: case digest of a band -> (its right strip's operator, its critical step (s)): the band before the next move's
+_STRIPS: dict[str, tuple] = {}
 _MOVED_DT: dict[tuple, float] = {}
 
 

@@ -40,7 +40,12 @@ def test_the_rule_moves_ahead_of_the_front_and_only_then():
     assert rule.every == round(2.5e-7 / c.time.dt)
     assert rule.decide(-math.inf, 0.003) is None  # no damage grew
     assert rule.decide(0.003 - 4 * d - 1e-6, 0.003) is None  # farther than the threshold
-    assert rule.decide(0.0, 0.003) == pytest.approx(8 * d)  # the front + the margin
+    # the front + the margin, rounded up to whole FE elements from the starting interface
+    assert rule.step == c.fe.dx and rule.base == 0.003
+    assert rule.decide(0.0, 0.003) == pytest.approx(0.003 + math.ceil((8 * d - 0.003) / c.fe.dx) * c.fe.dx)
+    assert rule.decide(0.0, 0.003) - 8 * d < c.fe.dx and rule.decide(-c.fe.dx, 0.003) == pytest.approx(
+        rule.decide(0.0, 0.003) - c.fe.dx
+    )
     assert rule.decide(rule.x_max - 3 * d, rule.x_max - d) == math.inf  # past the last band: to the edge
     assert rule.decide(0.019, math.inf) is None  # PD reaches the edge: nothing left to move
     with pytest.raises(ValueError, match="adapt_margin"):
