@@ -331,19 +331,24 @@ def strip_operator(j, x_center: float, half_width: float):
     or out alike wherever the strip lies) of x = ``x_center`` (m), in the junction's node order."""
     import scipy.sparse as sp
 
-    from pdfe.solvers.plate.pd import dofs_of, stiffness_matrix
+    from pdfe.solvers.plate.pd import PlateBonds, dofs_of, stiffness_matrix
     from pdfe.solvers.plate.pmb import BROKEN
 
     near = np.flatnonzero(np.abs(j.x[:, 0] - x_center) <= half_width + 0.25 * j.dx)
     d = dofs_of(near)
-    # the intact bonds' tangent of the PMB nodes near the strip only (every bond of a strip node is among them)
+    # the intact bonds' tangent of the PMB nodes near the strip only (every bond of a strip node is among them): the
+    # PMB's nodes are ordered by x and its bonds by i, so those nodes and their bonds are ranges
     reach = half_width + 1.5 * float(j.bonds.length.max())
-    close = np.abs(j.pmb_x[:, 0] - x_center) <= reach
-    sel = ((j.states & BROKEN) == 0) & close[j.bonds.i] & close[j.bonds.j]
-    kb = stiffness_matrix(j.bonds.subset(sel), j.c, j.volume, j.pmb_x.shape[0])
-    rows = dofs_of(np.flatnonzero(close))  # the tie's rows that the strip's bonds reach
-    t_d = sp.csr_matrix(j.tie[rows][:, d])
-    k = sp.csr_matrix(j.K_fe[d][:, d] + j.K_zone[d][:, d] + t_d.T @ kb[rows][:, rows] @ t_d)
+    px = j.pmb_x[:, 0]
+    if np.any(np.diff(px) < 0) or np.any(np.diff(j.bonds.i) < 0):
+        raise RuntimeError("the band's PMB nodes are not ordered by x or its bonds not by their first node")
+    c0, c1 = int(np.searchsorted(px, x_center - reach)), int(np.searchsorted(px, x_center + reach, side="right"))
+    b0, b1 = np.searchsorted(j.bonds.i, [c0, c1])
+    sel = b0 + np.flatnonzero(((j.states[b0:b1] & BROKEN) == 0) & (j.bonds.j[b0:b1] < c1))
+    b = j.bonds.subset(sel)
+    kb = stiffness_matrix(PlateBonds(b.i - c0, b.j - c0, b.xi, b.length, b.beta, b.g), j.c, j.volume, c1 - c0)
+    t_d = sp.csr_matrix(j.tie[2 * c0 : 2 * c1][:, d])  # the tie's rows that the strip's bonds reach
+    k = sp.csr_matrix(j.K_fe[d][:, d] + j.K_zone[d][:, d] + t_d.T @ kb @ t_d)
     k.sum_duplicates()
     k.sort_indices()
     return j.mass[d], k
