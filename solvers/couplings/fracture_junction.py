@@ -91,6 +91,7 @@ class FractureJunction:
     x_b: float | None = None
     x_Ib: float | None = None
     n_coarse_left: int | None = None
+    grid_bond: np.ndarray | None = None  #: each bond's index into the whole grid's bonds (``grid_bonds``)
 
     @property
     def n_tied_left(self) -> int:
@@ -214,23 +215,43 @@ def band_bonds(case, n0: int, n1: int) -> PlateBonds:
     """The bonds among the grid nodes n0 .. n1 - 1 (a band of whole columns), indices from 0: those of
     :func:`grid_bonds` with both ends in the range, in its order (what ``find_bonds`` on those nodes gives: the same
     pairs, sorted alike, the same xi, length and beta bit for bit)."""
-    b = grid_bonds(case)
-    lo, hi = np.searchsorted(b.i, [n0, n1])
-    sel = lo + np.flatnonzero(b.j[lo:hi] < n1)
+    b, sel = grid_bonds(case), _band_range(case, n0, n1)
     return PlateBonds(b.i[sel] - n0, b.j[sel] - n0, b.xi[sel], b.length[sel], b.beta[sel], b.g[sel])
 
 
-def _band_bond_weights(zw: ZoneWeights, x: np.ndarray, bonds: PlateBonds, dx: float, x_I: float, x_Ib: float):
-    """:func:`_bond_weights` of a band's bonds (x_Ib = inf: a one-sided junction's), evaluated only for bonds whose
-    box averages reach a zone: between x_I + R and x_Ib - R (R = (P^2 / 4 + 2) dx, beyond the averages' reach)
-    every sample of the weight function is 1 and :meth:`ZoneWeights.bond` gives exactly 1."""
-    xmid = 0.5 * (x[bonds.i, 0] + x[bonds.j, 0])
+def _band_range(case, n0: int, n1: int) -> np.ndarray:
+    """Indices into :func:`grid_bonds` (increasing) of the bonds among the grid nodes n0 .. n1 - 1."""
+    b = grid_bonds(case)
+    lo, hi = np.searchsorted(b.i, [n0, n1])
+    return lo + np.flatnonzero(b.j[lo:hi] < n1)
+
+
+def weighted_band_bonds(case, n0: int, n1: int, zw: ZoneWeights, x_I: float, x_Ib: float):
+    """(the bonds of positive zone weight among the grid nodes n0 .. n1 - 1, indices from 0, g their weight (as
+    :func:`band_bonds` + :func:`_bond_weights`, bit for bit), their indices into :func:`grid_bonds`). The weights are
+    evaluated only for the bonds whose box averages can reach a zone: between x_I + R and x_Ib - R (x_Ib = inf: a
+    one-sided junction; R = (P^2 / 4 + 2) dx, beyond the averages' reach) every sample of the weight function is 1
+    and :meth:`ZoneWeights.bond` gives exactly 1; with the grid ordered by x and the bonds by i, those are the first
+    and the last bonds of the range."""
+    b, sel = grid_bonds(case), _band_range(case, n0, n1)
+    cols, _ = grid_axes(case)
+    ny = b.i.size and int(round(case.geometry.Ly / case.pd.dx))
+    dx = case.pd.dx
     reach = (0.25 * zw.P * zw.P + 2.0) * dx
-    near = np.flatnonzero((xmid <= x_I + reach) | (xmid >= x_Ib - reach))
-    w = np.ones(bonds.n)
-    p = np.rint(bonds.xi[near, 0] / dx).astype(np.int64)
-    w[near] = zw.bond(np.abs(p), xmid[near])
-    return w
+    bond_x = float(b.length.max()) if b.n else 0.0
+    # grid nodes left of x_I + R, right of x_Ib - R - a bond's length: their bonds' positions in sel
+    k1 = np.searchsorted(cols, x_I + reach, side="right") * ny
+    k2 = np.searchsorted(cols, x_Ib - reach - bond_x) * ny if math.isfinite(x_Ib) else n1
+    p1 = int(np.searchsorted(sel, np.searchsorted(b.i, k1)))
+    p2 = max(p1, int(np.searchsorted(sel, np.searchsorted(b.i, k2))))
+    w = np.ones(sel.size)
+    for part in (slice(0, p1), slice(p2, sel.size)):
+        s = sel[part]
+        xmid = 0.5 * (cols[b.i[s] // ny] + cols[b.j[s] // ny])
+        w[part] = zw.bond(np.abs(np.rint(b.xi[s, 0] / dx).astype(np.int64)), xmid)
+    keep = w > 0
+    sel, w = sel[keep], w[keep]
+    return PlateBonds(b.i[sel] - n0, b.j[sel] - n0, b.xi[sel], b.length[sel], b.beta[sel], w), sel
 
 
 def _crossing(x: np.ndarray, bonds: PlateBonds, segments) -> np.ndarray:
@@ -614,10 +635,7 @@ def build_fracture_junction(case, D_fe: np.ndarray | None = None, x_right: float
     n0 = lay.ia * ny
     if not np.array_equal(xp, xall[n0 : n0 + xp.shape[0]]):
         raise RuntimeError("the junction's PD nodes are not a range of the plate's grid")
-    bonds = band_bonds(case, n0, n0 + xp.shape[0])
-    wb = _band_bond_weights(zw, xp, bonds, dx, x_I, lay.x_Ib if lay.band else math.inf)
-    keep = wb > 0
-    bonds = bonds.subset(keep).with_g(wb[keep])
+    bonds, grid_bond = weighted_band_bonds(case, n0, n0 + xp.shape[0], zw, x_I, lay.x_Ib if lay.band else math.inf)
     if np.any(bonds.g[bonds.i < ny] >= 1.0) or np.any(bonds.g[bonds.j >= ny + nf] >= 1.0):
         raise RuntimeError("a bond of a tied column has weight 1: the zone must end inside the PD region")
     states = np.zeros(bonds.n, dtype=np.uint8)
@@ -664,6 +682,7 @@ def build_fracture_junction(case, D_fe: np.ndarray | None = None, x_right: float
         x_b=lay.x_b,
         x_Ib=lay.x_Ib,
         n_coarse_left=n_left,
+        grid_bond=grid_bond,
     )
 
 

@@ -454,8 +454,15 @@ def accept(pd, case, tr: Transfer):
     mapped = _map_state(pd.x, old_f, new.x, tr, old_lay.x_b - 1e-9 * case.pd.dx)
     # broken bonds by their two end points (on the half-cell lattice), the old PMB's to the new one's
     b0 = np.asarray(st["bonds"]) == 1.0
-    k0 = _bond_keys(case, j0.pmb_x, j0.bonds)[b0]
-    bonds1 = np.isin(_bond_keys(case, j1.pmb_x, j1.bonds), k0).astype(np.float64)
+    if j0.grid_bond is not None and j1.grid_bond is not None:  # both ranges of the whole grid's bonds: by index
+        g0 = j0.grid_bond[b0]  # increasing
+        bonds1 = np.zeros(j1.bonds.n)
+        if g0.size:
+            pos = np.minimum(np.searchsorted(g0, j1.grid_bond), g0.size - 1)
+            bonds1 = (g0[pos] == j1.grid_bond).astype(np.float64)
+    else:
+        k0 = _bond_keys(case, j0.pmb_x, j0.bonds)[b0]
+        bonds1 = np.isin(_bond_keys(case, j1.pmb_x, j1.bonds), k0).astype(np.float64)
     state = new.export_state()
     state.update(
         u=mapped["u"], v=mapped["v"], a=mapped["a"], scalars=np.array([float(st["scalars"][0]), 0.0]), bonds=bonds1
