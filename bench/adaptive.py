@@ -3,10 +3,9 @@
     python bench/adaptive.py                      # SPEC's plate (m = 3): full PD, then adaptive in process
     python bench/adaptive.py --large              # the case crack_branching_large (twice as long and high)
     python bench/adaptive.py --set schwarz.adapt_margin=0.012     # any case override
-    python bench/adaptive.py --behind 0.006 --ahead 0.003         # the starting band around the notch tip (m)
 
-The adaptive run starts with PD on the band [tip - behind, tip + ahead] (FE on both sides; default: the case's
-band, crack_branching_large's [-56, -47] mm, or 6 mm behind and 3 mm ahead of the tip) and moves its right
+The adaptive run starts with PD on the case's band (crack_branching_large: [-56, -47] mm; crack_branching has
+none: [-6, 3] mm, 6 mm behind and 3 mm ahead of the notch tip; bench/adaptive_rule.py varies it) and moves its right
 interface ahead of the damage (``coupling_manager.adaptive.run_adaptive``, both solvers in this process). Prints the
 load average, the loop times (``loop_seconds``: the time stepping with the damage samples and the moves, without
 building the solvers) and their ratio, every adaptation (time, where to, elements handed over, energy change, its
@@ -43,8 +42,6 @@ COMPARED = [
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--large", action="store_true", help="the case crack_branching_large (twice as long and high)")
-    ap.add_argument("--behind", type=float, default=None, help="the band's left interface behind the tip (m)")
-    ap.add_argument("--ahead", type=float, default=None, help="the band's right interface ahead of the tip (m)")
     ap.add_argument("--set", action="append", default=[], help="a case override KEY=VALUE")
     args = ap.parse_args()
     from pdfe.coupling_manager.adaptive import run_adaptive
@@ -53,11 +50,14 @@ def main() -> None:
     name = "crack_branching_large" if args.large else "crack_branching"
     plain = load_case(name, args.set)
     tip = max(max(c.x0, c.x1) for c in plain.cracks)
-    cp, band = plain.coupling, []
-    if args.behind is not None or cp.x_interface_right is None:
-        band.append(f"coupling.x_interface={tip - (0.006 if args.behind is None else args.behind)}")
-    if args.ahead is not None or cp.x_interface_right is None:
-        band.append(f"coupling.x_interface_right={tip + (0.003 if args.ahead is None else args.ahead)}")
+    band = (
+        []
+        if plain.coupling.x_interface_right is not None
+        else [
+            f"coupling.x_interface={tip - 0.006}",
+            f"coupling.x_interface_right={tip + 0.003}",
+        ]
+    )
     case = load_case(name, args.set + band + ["schwarz.adaptive=true"])
     print(
         f"load average {os.getloadavg()[0]:.2f}; plate {case.geometry.Lx * 1e3:.0f} x {case.geometry.Ly * 1e3:.0f} mm"
@@ -68,6 +68,7 @@ def main() -> None:
     t_pd, t_ad = mr["loop_seconds"], m["loop_seconds"]
     moves = sum(a["seconds"] for a in r.adaptations)
     print(f"loop seconds: full PD {t_pd:.2f}, adaptive {t_ad:.2f} (moves {moves:.2f}); ratio {t_ad / t_pd:.3f}")
+    print(f"adaptive loop CPU seconds {m['loop_cpu_seconds']:.2f}; load average now {os.getloadavg()[0]:.2f}")
     print(
         f"status {r.status}; PD share start {r.share[0]:.3f}, final {m['pd_share_final']:.3f}, "
         f"time-mean {m['pd_share_mean']:.3f}"

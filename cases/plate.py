@@ -241,8 +241,8 @@ class PlateSchwarz(SchwarzBase):
     adapt_margin: float | None = Field(
         None,
         gt=0,
-        description="adaptive: a move puts the right interface this far (m) right of the damage front "
-        "(default 8 delta)",
+        description="adaptive: a move puts the right interface this far (m) right of the damage front, rounded up to "
+        "whole FE elements (default 16 delta)",
     )
 
 

@@ -4,9 +4,10 @@ A fracture case with ``coupling.x_interface_right`` starts with PD on the band [
 graded fracture junction at each end). Every ``schwarz.adapt_every`` s the manager takes the PD side's damage and
 finds the front of the new damage (the largest x of a node whose damage grew since the start); when it lies
 within ``schwarz.adapt_threshold`` (default 4 delta) of the right interface x_Ib, the interface moves to the front
-plus ``schwarz.adapt_margin`` (default 8 delta), or to the right edge when the band would not leave 2 FE elements
-there (PD to the edge, the interface then fixed). The move is ``solvers.plate.repartition``'s (FE offers its
-elements, PD takes them with FE's field, FE lets them go, both settle the new partition's acceleration).
+plus ``schwarz.adapt_margin`` (default 16 delta), rounded up to whole FE elements, or to the right edge when the
+band would not leave 2 FE elements there (PD to the edge, the interface then fixed). The move is
+``solvers.plate.repartition``'s (FE offers its elements, PD takes them with FE's field, FE lets them go, both
+settle the new partition's acceleration).
 
 :class:`AdaptRule` is the indicator and the rule (pure: positions in, a decision out); :func:`run_adaptive` the
 in-process run (both solvers in this process, the direct data path's exchange each step), with the crack metrics
@@ -59,6 +60,7 @@ class AdaptiveRun:
     pd: object = None
     case: object = None
     loop_seconds: float = 0.0
+    loop_cpu_seconds: float = 0.0
     status: str = "ok"
     error: str | None = None
 
@@ -68,6 +70,7 @@ class AdaptiveRun:
         out["pd_share_mean"] = float(np.mean(self.share)) if self.share else math.nan
         out["adaptations"] = len(self.adaptations)
         out["loop_seconds"] = self.loop_seconds
+        out["loop_cpu_seconds"] = self.loop_cpu_seconds
         out["status"] = self.status
         return out
 
@@ -126,7 +129,7 @@ def run_adaptive(case, steps: int | None = None, log=None) -> AdaptiveRun:
     w_fe, w_pd = _maps(fe, pd)
     margin = case.schwarz.damage_margin if case.schwarz.damage_margin is not None else 2.0 * case.delta
     x_left = case.coupling.x_interface
-    n, t0 = 0, time.perf_counter()
+    n, t0, c0 = 0, time.perf_counter(), time.process_time()
     try:
         while n < n_steps:
             nxt = min(n_steps, (n // rule.every + 1) * rule.every, tracker.next_step(n) or n_steps)
@@ -195,7 +198,7 @@ def run_adaptive(case, steps: int | None = None, log=None) -> AdaptiveRun:
                 )
     except DamageAtInterface as err:
         res.status, res.error = "damage_at_interface", str(err)
-    res.loop_seconds = time.perf_counter() - t0
+    res.loop_seconds, res.loop_cpu_seconds = time.perf_counter() - t0, time.process_time() - c0
     res.share_t.append(n * case.time.dt)
     res.share.append(pd_share(fe, pd))
     res.fe, res.pd, res.case = fe, pd, case

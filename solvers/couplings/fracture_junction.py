@@ -871,20 +871,21 @@ class FractureSide:
 def fracture_sides(j: FractureJunction) -> tuple[FractureSide, FractureSide]:
     """The FE and the PD side of the partitioned junction (:class:`FractureSide`): FE the coarse nodes, PD the fine
     nodes then the column x_a."""
-    ng = j.x.shape[0]
-    out = []
-    for nodes, K, m_own, f in ((j.fe_nodes, j.K_fe, j.m_fe, j.f_fe), (j.pd_nodes, j.K_zone, j.m_pd, j.f_pd)):
-        d = dofs_of(nodes)
-        loc = -np.ones(ng, dtype=np.int64)
-        loc[nodes] = np.arange(nodes.size)
-        out.append(
-            FractureSide(
-                nodes=nodes,
-                stiffness=sp.csr_matrix(K[d][:, d]),
-                mass=j.mass[d].copy(),
-                kinetic_mass=m_own[d].copy(),
-                shared=loc[j.column],
-                load=f[d].copy(),
-            )
-        )
-    return out[0], out[1]
+    return fracture_side_of(j, "fe"), fracture_side_of(j, "pd")
+
+
+def fracture_side_of(j: FractureJunction, side: str) -> FractureSide:
+    """The ``side`` ("fe" or "pd") of :func:`fracture_sides` alone."""
+    parts = {"fe": (j.fe_nodes, j.K_fe, j.m_fe, j.f_fe), "pd": (j.pd_nodes, j.K_zone, j.m_pd, j.f_pd)}
+    nodes, K, m_own, f = parts[side]
+    d = dofs_of(nodes)
+    loc = -np.ones(j.x.shape[0], dtype=np.int64)
+    loc[nodes] = np.arange(nodes.size)
+    return FractureSide(
+        nodes=nodes,
+        stiffness=sp.csr_matrix(K[d][:, d]),
+        mass=j.mass[d].copy(),
+        kinetic_mass=m_own[d].copy(),
+        shared=loc[j.column],
+        load=f[d].copy(),
+    )

@@ -352,7 +352,7 @@ def fracture_side(case, side: str, name: str | None = None, dt_critical: float |
     the monolithic junction at rest (the coupled scheme is that junction's explicit step), or against
     ``dt_critical`` (s) when given (a moved band: ``solvers.plate.repartition.moved_critical_step``)."""
     from pdfe.cases.loader import case_digest
-    from pdfe.solvers.couplings.fracture_junction import fracture_sides
+    from pdfe.solvers.couplings.fracture_junction import fracture_side_of
     from pdfe.solvers.plate.bond_rows import bond_rows
     from pdfe.solvers.plate.pmb import PMBForce, critical_stretch
     from pdfe.solvers.plate.tractions import time_profile
@@ -369,8 +369,7 @@ def fracture_side(case, side: str, name: str | None = None, dt_critical: float |
     if dt_critical is None:
         dt_critical = j.critical_time_step
     check_junction_step(case, dt_critical)
-    fe, pd = fracture_sides(j)
-    s = fe if side == "fe" else pd
+    s = fracture_side_of(j, side)
     shared = s.shared
     layers = {ZONE_IN: ("input", shared, "force"), ZONE_OUT: ("output", shared, "force")}
     profile = time_profile(j.t_ramp)

@@ -36,14 +36,14 @@ def test_the_rule_moves_ahead_of_the_front_and_only_then():
     c = reduced()
     rule = AdaptRule.of(c)
     d = c.delta
-    assert rule.threshold == pytest.approx(4 * d) and rule.margin == pytest.approx(8 * d)
+    assert rule.threshold == pytest.approx(4 * d) and rule.margin == pytest.approx(16 * d)
     assert rule.every == round(2.5e-7 / c.time.dt)
     assert rule.decide(-math.inf, 0.003) is None  # no damage grew
     assert rule.decide(0.003 - 4 * d - 1e-6, 0.003) is None  # farther than the threshold
     # the front + the margin, rounded up to whole FE elements from the starting interface
     assert rule.step == c.fe.dx and rule.base == 0.003
-    assert rule.decide(0.0, 0.003) == pytest.approx(0.003 + math.ceil((8 * d - 0.003) / c.fe.dx) * c.fe.dx)
-    assert rule.decide(0.0, 0.003) - 8 * d < c.fe.dx and rule.decide(-c.fe.dx, 0.003) == pytest.approx(
+    assert rule.decide(0.0, 0.003) == pytest.approx(0.003 + math.ceil((16 * d - 0.003) / c.fe.dx) * c.fe.dx)
+    assert rule.decide(0.0, 0.003) - 16 * d < c.fe.dx and rule.decide(-c.fe.dx, 0.003) == pytest.approx(
         rule.decide(0.0, 0.003) - c.fe.dx
     )
     assert rule.decide(rule.x_max - 3 * d, rule.x_max - d) == math.inf  # past the last band: to the edge
@@ -61,9 +61,13 @@ def test_grown_damage_is_measured_against_the_start_node_by_node():
     assert damage_front(x, np.zeros(4, dtype=bool)) == -math.inf
 
 
+#: the reduced plate is too short for the default margin (16 delta: one move to the edge); 8 delta moves it 3 times
+SEVERAL = "schwarz.adapt_margin=0.008"
+
+
 @pytest.fixture(scope="module")
 def runs():
-    c = reduced()
+    c = reduced(SEVERAL)
     return c, run_adaptive(c), pdfe.run(c, "pd")
 
 

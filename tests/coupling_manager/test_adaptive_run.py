@@ -24,6 +24,7 @@ REDUCED = [
     "coupling.x_interface=-0.006",
     "coupling.x_interface_right=0.003",
     "schwarz.adaptive=true",
+    "schwarz.adapt_margin=0.008",  # several moves on this short plate (the default 16 delta: one, to the edge)
 ]
 
 
