@@ -8,7 +8,9 @@ The adaptive run starts with PD on the case's band (crack_branching_large: [-56,
 none: [-6, 3] mm, 6 mm behind and 3 mm ahead of the notch tip; bench/adaptive_rule.py varies it) and moves its right
 interface ahead of the damage (``coupling_manager.adaptive.run_adaptive``, both solvers in this process). Prints the
 load average, the loop times (``loop_seconds``: the time stepping with the damage samples and the moves, without
-building the solvers) and their ratio, every adaptation (time, where to, elements handed over, energy change, its
+building the solvers) and their ratio, the CPU seconds of the loops (the adaptive loop's measured, full PD's
+its run's CPU time times its loop's share of the wall time: a ratio less sensitive to a shared machine's load),
+every adaptation (time, where to, elements handed over, energy change, its
 cost), the PD share, and the crack metrics side by side with the comparison of
 ``plate_metrics.fracture_comparison``.
 """
@@ -18,6 +20,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import time
 
 import pdfe
 from pdfe.cases import load_case
@@ -62,13 +65,19 @@ def main() -> None:
     print(
         f"load average {os.getloadavg()[0]:.2f}; plate {case.geometry.Lx * 1e3:.0f} x {case.geometry.Ly * 1e3:.0f} mm"
     )
+    c0 = time.process_time()
     ref = pdfe.run(case, "pd")
+    cpu_pd = time.process_time() - c0  # setup and loop: its loop's share by the wall times (about)
     r = run_adaptive(case)
     m, mr = r.metrics(), ref.metrics
     t_pd, t_ad = mr["loop_seconds"], m["loop_seconds"]
     moves = sum(a["seconds"] for a in r.adaptations)
     print(f"loop seconds: full PD {t_pd:.2f}, adaptive {t_ad:.2f} (moves {moves:.2f}); ratio {t_ad / t_pd:.3f}")
-    print(f"adaptive loop CPU seconds {m['loop_cpu_seconds']:.2f}; load average now {os.getloadavg()[0]:.2f}")
+    cpu_pd *= t_pd / (t_pd + mr.get("setup_seconds", 0.0))
+    print(
+        f"loop CPU seconds: full PD about {cpu_pd:.2f}, adaptive {m['loop_cpu_seconds']:.2f}; ratio about "
+        f"{m['loop_cpu_seconds'] / cpu_pd:.3f}; load average now {os.getloadavg()[0]:.2f}"
+    )
     print(
         f"status {r.status}; PD share start {r.share[0]:.3f}, final {m['pd_share_final']:.3f}, "
         f"time-mean {m['pd_share_mean']:.3f}"
