@@ -236,7 +236,7 @@ class PlateSchwarz(SchwarzBase):
         None,
         gt=0,
         description="adaptive: a move when new damage comes within this distance (m) of the right interface "
-        "(default 4 delta)",
+        "(default 6 delta)",
     )
     adapt_margin: float | None = Field(
         None,

@@ -8,7 +8,7 @@ import math
 from dataclasses import dataclass
 
 #: defaults (docs/adaptive.md): the check interval (s), the trigger distance and the margin (horizons)
-ADAPT_EVERY, ADAPT_THRESHOLD_DELTA, ADAPT_MARGIN_DELTA = 2.5e-7, 4.0, 16.0
+ADAPT_EVERY, ADAPT_THRESHOLD_DELTA, ADAPT_MARGIN_DELTA = 2.5e-7, 6.0, 16.0
 
 
 @dataclass(frozen=True)

@@ -3,7 +3,7 @@
 A fracture case with ``coupling.x_interface_right`` starts with PD on the band [x_a, x_b] (FE on both sides, the
 graded fracture junction at each end). Every ``schwarz.adapt_every`` s the manager takes the PD side's damage and
 finds the front of the new damage (the largest x of a node whose damage grew since the start); when it lies
-within ``schwarz.adapt_threshold`` (default 4 delta) of the right interface x_Ib, the interface moves to the front
+within ``schwarz.adapt_threshold`` (default 6 delta) of the right interface x_Ib, the interface moves to the front
 plus ``schwarz.adapt_margin`` (default 16 delta), rounded up to whole FE elements, or to the right edge when the
 band would not leave 2 FE elements there (PD to the edge, the interface then fixed). The move is
 ``solvers.plate.repartition``'s (FE offers its elements, PD takes them with FE's field, FE lets them go, both

@@ -36,10 +36,10 @@ def test_the_rule_moves_ahead_of_the_front_and_only_then():
     c = reduced()
     rule = AdaptRule.of(c)
     d = c.delta
-    assert rule.threshold == pytest.approx(4 * d) and rule.margin == pytest.approx(16 * d)
+    assert rule.threshold == pytest.approx(6 * d) and rule.margin == pytest.approx(16 * d)
     assert rule.every == round(2.5e-7 / c.time.dt)
     assert rule.decide(-math.inf, 0.003) is None  # no damage grew
-    assert rule.decide(0.003 - 4 * d - 1e-6, 0.003) is None  # farther than the threshold
+    assert rule.decide(0.003 - 6 * d - 1e-6, 0.003) is None  # farther than the threshold
     # the front + the margin, rounded up to whole FE elements from the starting interface
     assert rule.step == c.fe.dx and rule.base == 0.003
     assert rule.decide(0.0, 0.003) == pytest.approx(0.003 + math.ceil((16 * d - 0.003) / c.fe.dx) * c.fe.dx)
@@ -61,13 +61,14 @@ def test_grown_damage_is_measured_against_the_start_node_by_node():
     assert damage_front(x, np.zeros(4, dtype=bool)) == -math.inf
 
 
-#: the reduced plate is too short for the default margin (16 delta: one move to the edge); 8 delta moves it 3 times
-SEVERAL = "schwarz.adapt_margin=0.008"
+#: the reduced plate is too short for the default rule (margin 16 delta: one move, to the edge); a margin of 8 delta
+#: with a threshold of 4 delta moves it 3 times
+SEVERAL = ["schwarz.adapt_margin=0.008", "schwarz.adapt_threshold=0.004"]
 
 
 @pytest.fixture(scope="module")
 def runs():
-    c = reduced(SEVERAL)
+    c = reduced(*SEVERAL)
     return c, run_adaptive(c), pdfe.run(c, "pd")
 
 

@@ -25,6 +25,7 @@ REDUCED = [
     "coupling.x_interface_right=0.003",
     "schwarz.adaptive=true",
     "schwarz.adapt_margin=0.008",  # several moves on this short plate (the default 16 delta: one, to the edge)
+    "schwarz.adapt_threshold=0.004",
 ]
 
 
