@@ -235,7 +235,7 @@ def weighted_band_bonds(case, n0: int, n1: int, zw: ZoneWeights, x_I: float, x_I
     and the last bonds of the range."""
     b, sel = grid_bonds(case), _band_range(case, n0, n1)
     cols, _ = grid_axes(case)
-    ny = b.i.size and int(round(case.geometry.Ly / case.pd.dx))
+    ny = int(round(case.geometry.Ly / case.pd.dx))  # grid node k lies in column k // ny
     dx = case.pd.dx
     reach = (0.25 * zw.P * zw.P + 2.0) * dx
     bond_x = float(b.length.max()) if b.n else 0.0
