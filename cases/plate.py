@@ -236,13 +236,13 @@ class PlateSchwarz(SchwarzBase):
         None,
         gt=0,
         description="adaptive: a move when new damage comes within this distance (m) of the right interface "
-        "(default 4 delta)",
+        "(default 6 delta)",
     )
     adapt_margin: float | None = Field(
         None,
         gt=0,
-        description="adaptive: a move puts the right interface this far (m) right of the damage front "
-        "(default 8 delta)",
+        description="adaptive: a move puts the right interface this far (m) right of the damage front, rounded up to "
+        "whole FE elements (default 16 delta)",
     )
 
 
