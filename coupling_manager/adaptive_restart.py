@@ -135,12 +135,13 @@ def moves_of(cp, case) -> list[dict]:
     for i in range(k):  # the rule's decision (AdaptRule.decide) and the energies as the run computed them
         front, to, fr = col["front"][i], col["x_right_to"][i], col["x_right_from"][i]
         e0, e1, rel = col["energy_before"][i], col["energy_after"][i], col["energy_change_rel"][i]
-        decided = (to == front + rule.margin) if math.isfinite(to) else (front + rule.margin > rule.x_max)
-        if not decided or front < fr - rule.threshold:
+        decided = rule.decide(float(front), float(fr))
+        if decided is None or decided != to:
             raise _refuse(
                 f"has adaptation {i} with the damage front at x = {float(front)!r} m and x_Ib {float(fr)!r} -> "
                 f"{float(to)!r} m: valid is a front within schwarz.adapt_threshold = {rule.threshold} m of x_Ib and "
-                f"x_Ib then the front + schwarz.adapt_margin = {rule.margin} m (inf past {rule.x_max} m)"
+                f"x_Ib then the front + schwarz.adapt_margin = {rule.margin} m rounded up to whole FE elements "
+                f"({rule.step} m) from {rule.base} m (inf past {rule.x_max} m): here {decided} m"
             )
         if e0 < 0 or e1 < 0 or col["seconds"][i] < 0 or rel != ((e1 - e0) / e0 if e0 else 0.0):
             raise _refuse(

@@ -83,9 +83,9 @@ def test_the_adaptations_are_in_metrics_and_the_log_and_the_crack_follows_full_p
 
 
 #: the interrupted runs (transport, the step they stop after; restart files every 40 steps): over ZeroMQ after the
-#: moves at 32, 72, 112 and before the one at 152; in process at 112 itself (its restart file precedes that step's
-#: move), and after the last move (PD to the right edge, no right FE any more)
-STOPS = {"processes-120": ("processes", 120), "inproc-112": ("inproc", 112), "inproc-160": ("inproc", 160)}
+#: moves at 32 and 76 and before the one at 124; in process at 124 itself (its restart file precedes that step's
+#: move, to the right edge), and after the last move (PD to the right edge, no right FE any more)
+STOPS = {"processes-120": ("processes", 120), "inproc-124": ("inproc", 124), "inproc-160": ("inproc", 160)}
 
 
 @pytest.fixture(scope="module")
@@ -118,7 +118,7 @@ def _same_run(a, b):
     for k in a.arrays:
         assert np.array_equal(a.arrays[k], b.arrays[k], equal_nan=True), k
     strip = [[{**m, "seconds": 0} for m in r.metrics["adaptations"]] for r in (a, b)]
-    assert strip[0] == strip[1] and len(strip[0]) == 4
+    assert strip[0] == strip[1] and len(strip[0]) == 3
     for k in ("pd_share_final", "pd_share_mean", "x_interface_right_final", "crack_tip_x_final", "broken_bonds"):
         assert a.metrics[k] == b.metrics[k], k
 
@@ -214,9 +214,9 @@ def test_a_restart_file_whose_moves_or_shapes_do_not_fit_is_refused(stopped, tmp
     replayed solvers; refused with exit 2 naming the field, its value and what is valid; nothing written."""
     change, words = BAD[bad]
     if bad == "the shapes of fewer moves":  # x_Ib of the meta the first move's: consistent, but not the states
-        with np.load(stopped["inproc-112"] / "checkpoint.npz") as z:
+        with np.load(stopped["inproc-124"] / "checkpoint.npz") as z:
             change = {**change, "x_interface_right": float(z["manager/adapt/moves"][0, 4])}
-    d = _tampered(stopped["inproc-112"], tmp_path / "r", **change)
+    d = _tampered(stopped["inproc-124"], tmp_path / "r", **change)
     before = {p.name: p.read_bytes() for p in d.iterdir()}
     assert main(["run", "--resume", str(d), "--quiet", "--transport", "inproc"]) == 2
     err = capsys.readouterr().err
@@ -248,7 +248,7 @@ def test_pdfe_plot_draws_the_pd_region_at_each_adaptation_over_the_damage_and_th
     c = reduced()
     ax, ax_s = fig.axes[:2]
     outlines = [ln for ln in ax.get_lines() if ln.get_label().startswith(("start", "adaptation"))]
-    assert len(outlines) == met["n_adaptations"] + 1 == 5
+    assert len(outlines) == met["n_adaptations"] + 1 == 4
     right = [c.coupling.x_interface_right] + [
         m["x_right_to"] or c.geometry.x0 + c.geometry.Lx for m in met["adaptations"]
     ]
@@ -283,7 +283,7 @@ def test_seeded_fuzzing_of_the_moves_only_ever_refuses_them(stopped):
     from pdfe.coupling_manager import checkpoint as ckpt
     from pdfe.coupling_manager.adaptive_restart import moves_of
 
-    cp, case = ckpt.load(stopped["inproc-112"]), reduced()
+    cp, case = ckpt.load(stopped["inproc-124"]), reduced()
     good = moves_of(cp, case)
     rng = random.Random(20261222)
     odd = [None, "x", -1, 0, 1e300, math.inf, math.nan, -0.0, 33, 2**63, [1, 2], {"a": 1}, True]
