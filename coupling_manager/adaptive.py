@@ -209,6 +209,31 @@ def run_adaptive(case, steps: int | None = None, log=None) -> AdaptiveRun:
 EDGE = 1e300
 
 
+def repartition_pair(sw, n: int, target: float):
+    """Move the band's right interface of Schwarz run ``sw`` to ``target`` (m; inf: the right edge) at committed
+    step ``n`` by the protocol op ``repartition`` on both endpoints (FE offers, PD accepts, FE commits, both settle
+    on each other's partial force at the shared columns; docs/protocol.md), and rebuild the manager's maps from the
+    replies' new descriptions (the handshake's checks). Sets ``sw.case`` (the moved band), ``sw.fe_info``,
+    ``sw.pd_info``, ``sw.ifc``; returns the transfer FE offered and the moved case. A run's move and a resume's
+    replay of the recorded moves (``adaptive_restart.replay``, at step 0) are this one sequence."""
+    from pdfe.coupling_manager.layouts import layout_of
+    from pdfe.protocols.wire import map_interface
+    from pdfe.solvers.plate.repartition import band_case
+
+    fe, pd = sw.fe, sw.pd
+    x_w = EDGE if math.isinf(target) else float(target)
+    _, tr = fe.repartition("offer", n, x_w)
+    _, out_pd = pd.repartition("accept", n, x_w, tr)
+    _, out_fe = fe.repartition("commit", n, x_w, tr)
+    case = band_case(sw.case, target)
+    at0 = [i.model_copy(update={"step_index": 0}) for i in (fe.info, pd.info)]  # the handshake's checks
+    ifc = layout_of(case).couple(case, *at0)
+    fe.repartition("settle", n, x_w, {"force": map_interface(ifc.w_fe, out_pd["force"])})
+    pd.repartition("settle", n, x_w, {"force": map_interface(ifc.w_pd, out_fe["force"])})
+    sw.case, sw.fe_info, sw.pd_info, sw.ifc = case, fe.info, pd.info, ifc
+    return tr, case
+
+
 def match_rows(x_new: np.ndarray, x_old: np.ndarray, tol: float) -> np.ndarray:
     """For each point of ``x_new`` [n, 2] (m) the index of the point of ``x_old`` at the same place (within
     ``tol`` m; points listed twice matched by their occurrence, first with first), -1 where there is none."""
@@ -294,26 +319,13 @@ class Adapter:
 
     def move(self, n: int, front: float, x_right: float, target: float) -> None:
         """offer, accept, commit, settle at committed step ``n`` (docs/protocol.md), the maps rebuilt."""
-        from pdfe.coupling_manager.layouts import layout_of
-        from pdfe.protocols.wire import map_interface
-        from pdfe.solvers.plate.repartition import band_case
-
         sw = self.sw
         sw.fetch_history()  # the rows so far (a moved solver in process keeps its history from the move on)
         fe, pd = sw.fe, sw.pd
-        x_w = EDGE if math.isinf(target) else float(target)
         e0 = fe.energies()["total"] + pd.energies()["total"]
         n_pd0 = sw.pd_info.n_nodes
         tm = time.perf_counter()
-        _, tr = fe.repartition("offer", n, x_w)
-        _, out_pd = pd.repartition("accept", n, x_w, tr)
-        _, out_fe = fe.repartition("commit", n, x_w, tr)
-        case = band_case(sw.case, target)
-        sw.case, sw.fe_info, sw.pd_info = case, fe.info, pd.info
-        at0 = [i.model_copy(update={"step_index": 0}) for i in (fe.info, pd.info)]  # the handshake's checks
-        sw.ifc = ifc = layout_of(case).couple(case, *at0)
-        fe.repartition("settle", n, x_w, {"force": map_interface(ifc.w_fe, out_pd["force"])})
-        pd.repartition("settle", n, x_w, {"force": map_interface(ifc.w_pd, out_fe["force"])})
+        tr, case = repartition_pair(sw, n, target)
         self.rec.infos = [fe.info, pd.info]
         e1 = fe.energies()["total"] + pd.energies()["total"]
         mv = {

@@ -185,41 +185,30 @@ def replay(sw, moves: list[dict]) -> list[tuple[int, list]]:
     the start), [FE info, PD info]]); CouplingError when a solver refuses a move."""
     import time
 
-    from pdfe.coupling_manager.adaptive import EDGE
-    from pdfe.coupling_manager.layouts import layout_of
+    from pdfe.coupling_manager.adaptive import repartition_pair
     from pdfe.protocols.transport.failure import SolverFailure
-    from pdfe.protocols.wire import map_interface
-    from pdfe.solvers.plate.repartition import band_case
 
-    fe, pd = sw.fe, sw.pd
+    pd = sw.pd
     parts = [(-1, [sw.fe_info, sw.pd_info])]
     t0 = time.perf_counter()
     for i, mv in enumerate(moves):
         target = math.inf if mv["x_right_to"] is None else mv["x_right_to"]
-        x_w = EDGE if math.isinf(target) else float(target)
+        n_pd0 = sw.pd_info.n_nodes
         try:
-            _, tr = fe.repartition("offer", 0, x_w)
-            _, out_pd = pd.repartition("accept", 0, x_w, tr)
-            _, out_fe = fe.repartition("commit", 0, x_w, tr)
-            case = band_case(sw.case, target)
-            at0 = [info.model_copy(update={"step_index": 0}) for info in (fe.info, pd.info)]
-            ifc = layout_of(case).couple(case, *at0)
-            fe.repartition("settle", 0, x_w, {"force": map_interface(ifc.w_fe, out_pd["force"])})
-            pd.repartition("settle", 0, x_w, {"force": map_interface(ifc.w_pd, out_fe["force"])})
+            tr, _ = repartition_pair(sw, 0, target)
         except (SolverFailure, ValueError) as err:
             raise CouplingError(
                 f"--resume: {FILE}'s adaptation {i} (step {mv['step']}, x_Ib {mv['x_right_from']} -> "
                 f"{mv['x_right_to']} m) cannot be made again on the case's solvers: {err}"
             ) from None
-        n_el, n_pd = int(np.asarray(tr["elements"]).size), pd.info.n_nodes - sw.pd_info.n_nodes
+        n_el, n_pd = int(np.asarray(tr["elements"]).size), pd.info.n_nodes - n_pd0
         if (n_el, n_pd) != (mv["elements"], mv["pd_nodes_added"]):
             raise CouplingError(
                 f"--resume: {FILE}'s adaptation {i} (x_Ib {mv['x_right_from']} -> {mv['x_right_to']} m) says "
                 f"elements = {mv['elements']}, pd_nodes_added = {mv['pd_nodes_added']}; made again on the case's "
                 f"solvers it hands {n_el} elements and adds {n_pd} PD nodes"
             )
-        sw.case, sw.fe_info, sw.pd_info, sw.ifc = case, fe.info, pd.info, ifc
-        parts.append((mv["step"], [fe.info, pd.info]))
+        parts.append((mv["step"], [sw.fe.info, pd.info]))
     if moves:
         x = sw.case.coupling.x_interface_right
         sw.log.info(
