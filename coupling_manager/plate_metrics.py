@@ -58,6 +58,8 @@ def plate_metrics(
         out["energy_final"] = float(e[-1])
         out["energy_max"] = float(e.max())
     if case.fracture:  # the crack's metrics come from the damage samples; a coupled run is compared with full PD
+        if zone is not None and coupled:
+            out["coupling_zone"] = [float(zone[0]), float(zone[1])]
         return out | (fracture_comparison(case, res, reference) if coupled else {})
     if not coupled or snaps.size == 0 or np.min(np.abs(snaps - t_r)) > case.time.dt:
         return out

@@ -11,6 +11,7 @@ import numpy as np
 from pdfe.cases.base import CaseBase
 from pdfe.cases.loader import case_digest
 from pdfe.coupling_manager import checkpoint as ckpt
+from pdfe.coupling_manager.crack_metrics import DamageAtInterface
 from pdfe.coupling_manager.recording import Progress, Recorder, RunControl, RunInterrupted, StepClock
 from pdfe.coupling_manager.stability import (
     RunUnstable,
@@ -107,6 +108,8 @@ def run_solver(
     """
     info = solver.describe()
     rec = Recorder(case, [solver], [info])
+    if rec.cracks is not None and method not in ("pd", "fe") and info.coupling_zone is not None:
+        rec.cracks.zone = info.coupling_zone  # a coupled fracture run (arlequin, splice): damage near the zone stops it
     if resume is not None:
         solver.import_state(resume.states[0])
         rec.restore(resume.snaps, resume.snap_actual, resume.step, resume.recorder)
@@ -126,6 +129,8 @@ def run_solver(
         status, error, signum = "interrupted", str(err), err.signum
     except RunUnstable:
         status = "unstable"  # the first unstable row is found below, within the chunk
+    except DamageAtInterface as err:  # the sample's step is committed: every row kept
+        status, error = "damage_at_interface", str(err)
     except Exception as err:  # noqa: BLE001 - reported by the caller, results kept
         status = "failed"
         error = (

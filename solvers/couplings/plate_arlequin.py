@@ -264,11 +264,10 @@ def build_plate_arlequin(case, role: str = "reference"):
     from pdfe.solvers.integrators.central_difference import CentralDifferenceSolver
     from pdfe.solvers.plate.factory import _probes, edge_drive, point_source
 
-    if case.fracture:
-        raise ValueError(
-            f"case {case.name!r} breaks bonds (material.G0): method arlequin couples the linearised elastic plate "
-            "only; run 'pd' or 'schwarz' (the graded fracture junction)"
-        )
+    if case.fracture:  # the PMB bonds break: solvers.couplings.plate_arlequin_fracture
+        from pdfe.solvers.couplings.plate_arlequin_fracture import build_arlequin_fracture
+
+        return build_arlequin_fracture(case)
     model = assemble(case)
     x = model.x
     drive = edge_drive(case, x, case.delta)

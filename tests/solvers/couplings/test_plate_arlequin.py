@@ -9,32 +9,26 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from plate_coupling_cases import (
+    DT,
+    TRANSIT,
+    bump,
+    crack_against_full_pd,
+    energy_balance,
+    reduced_crack,
+    small,
+    stop_at_the_zone,
+)
 
-from pdfe.cases import load_case
+from pdfe.cli import EXIT_RUN_FAILED
 from pdfe.reproduction.plate_experiments import modified_energy
 from pdfe.reproduction.schwarz_spectra import growth_rate
 from pdfe.solvers.couplings.plate_arlequin import assemble, critical_dt, free_dofs, mean_alpha
+from pdfe.solvers.couplings.plate_arlequin_fracture import assemble_fracture
 from pdfe.solvers.integrators.central_difference import CentralDifferenceSolver
 from pdfe.solvers.integrators.stability import UnstableTimeStepError
+from pdfe.solvers.plate.pmb import NO_FAIL
 from pdfe.solvers.registry import build_solver
-
-DT = 1e-6
-TRANSIT = 0.04 / math.sqrt(1e9 / (7800 * (1 - 1 / 9)))  # one P-wave transit of the small plate (s)
-
-
-def small(*extra, periodic=True, Lx=0.04, Ly=0.02, x_I=0.02):
-    """The small plate (periodic in y: plate_wave's drive; else plate_point_source's free edges, no drive)."""
-    common = [f"geometry.Lx={Lx}", f"geometry.Ly={Ly}", f"coupling.x_interface={x_I}"]
-    if periodic:
-        return load_case("plate_wave", common + list(extra))
-    src = [f"loading.source.xc={0.75 * Lx}", f"loading.source.yc={0.5 * Ly}", "metrics.edge_exclusion=0.002"]
-    return load_case("plate_point_source", common + src + list(extra))
-
-
-def _bump(x):
-    """u_x = 1e-6 m exp(-r^2 / (3 mm)^2) about (0.03, 0.01) m: waves at every angle from the PD side."""
-    r2 = (x[:, 0] - 0.03) ** 2 + (x[:, 1] - 0.01) ** 2
-    return np.column_stack([1e-6 * np.exp(-r2 / 0.003**2), 0 * x[:, 0]]).ravel()
 
 
 def _static(model, u_lin, prescribed):
@@ -143,7 +137,7 @@ def test_energy_conserved_over_100_transits(dx_fe):
         stiffness=m.stiffness,
         dt=DT,
         fixed=m.fixed_dofs,
-        u0=_bump(m.x),
+        u0=bump(m.x),
         dt_critical=math.inf,
     )
     h0, e0 = modified_energy(s, DT), s.energies()["total"]
@@ -175,6 +169,68 @@ def test_critical_step_and_kappa_refusal():
 def test_refusals_name_the_field():
     with pytest.raises(ValueError, match=r"arlequin.overlap_elements = 30 .* no room"):
         assemble(small("arlequin.overlap_elements=30"))
-    with pytest.raises(ValueError, match=r"material.G0"):
-        build_solver("arlequin", load_case("crack_branching"))
+    with pytest.raises(ValueError, match=r"arlequin.overlap_elements = 3 .* valid: x_interface in about"):
+        build_solver("arlequin", reduced_crack("coupling.x_interface=-0.0195"))
     assert sp.issparse(assemble(small()).N)
+
+
+# -- breaking bonds (material.G0): solvers/couplings/plate_arlequin_fracture.py ---------------------------------------
+def test_breaking_arlequin_against_full_pd_on_the_reduced_crack_plate():
+    """SPEC "Fracture" targets on the reduced plate (band [-11.33, -9.33] mm, kappa 2e7 N/m): the tip within one delta
+    of full PD's at every 0.5 us sample (measured 0.33 mm), initiation at the same sample, branching within 1 us
+    (measured one sample, 0.47 us, earlier), the bonds broken by the load within 3 % (2,393 against 2,419), no
+    cracked node farther than delta from full PD's."""
+    m, ev, ref, case = crack_against_full_pd("arlequin")
+    assert m["status"] == "ok" and m["coupling_zone"] == pytest.approx([-0.01133333, -0.00933333], abs=1e-8)
+    assert m["crack_branching_time"] == ev["branching"] and m["broken_bonds"] == ev["broken"]
+    assert m["crack_tip_difference_max"] <= case.delta
+    assert ev["initiation"] == ref["initiation"]
+    assert abs(ev["branching"] - ref["branching"]) <= 1e-6
+    assert abs(ev["broken"] / ref["broken"] - 1) < 0.03
+    assert m["cracked_nodes_apart_share"] == 0.0
+
+
+def test_breaking_arlequin_energy_balance_and_the_band_stays_intact():
+    """Step tractions: work = kinetic + strain (bonds, FE, penalty) + nominal fracture energy to 2e-3 after 8 us
+    (about 300 bonds broken); no bond of weight < 1 (the band's) breaks, and the band's PD nodes keep no damage but
+    the notch's."""
+    s = build_solver("arlequin", reduced_crack())
+    balance, broken = energy_balance(s, 120)
+    assert broken > 100
+    assert balance == pytest.approx(1.0, abs=2e-3)
+    model = assemble_fracture(reduced_crack())
+    band = model.bonds.g < 1.0
+    assert np.all(model.states[band] & NO_FAIL) and np.all(model.states[~band & ~nofail_rows(model)] & NO_FAIL == 0)
+    assert not np.any(s.broken() & ~s._notch & band)
+    phi = s.damage()
+    band = s.x[:, 0] <= s.coupling_zone[1]
+    s0 = build_solver("arlequin", reduced_crack())
+    assert np.array_equal(phi[band], s0.damage()[band])
+
+
+def nofail_rows(model):
+    """Bonds with an end in the no-fail rows within delta of the loaded edges (the case's pd.no_fail_edges)."""
+    from pdfe.solvers.plate.fracture_case import no_fail_nodes
+
+    xp = model.x[model.n_fe :]
+    mask = np.zeros(xp.shape[0], dtype=bool)
+    mask[no_fail_nodes(reduced_crack(), xp)] = True
+    return mask[model.bonds.i] | mask[model.bonds.j]
+
+
+def test_breaking_arlequin_stops_when_damage_reaches_the_band(tmp_path, capsys):
+    """x_I = -1 mm: the band ends at the notch tip, the crack's first damage lies within schwarz.damage_margin of it:
+    exit 3, status damage_at_interface naming time, position and distance, every committed step kept."""
+    code, metrics, res, case = stop_at_the_zone("arlequin", tmp_path, capsys)
+    assert code == EXIT_RUN_FAILED and metrics["status"] == "damage_at_interface"
+    msg = metrics["error"]
+    assert "damage at t = " in msg and " s at (" in msg and "m from the coupling zone" in msg and "damage_margin" in msg
+    last = metrics["last_committed_step"]
+    assert 0 < last < case.n_steps and res["t"][-1] == pytest.approx(last * case.time.dt)
+    assert res["crack_tip_t"][-1] == pytest.approx(last * case.time.dt)
+
+
+def test_breaking_arlequin_refuses_an_unstable_kappa():
+    """kappa 1e8 N/m puts the blend's critical step (51 ns) below dt = 67 ns: refused, naming the stable kappa."""
+    with pytest.raises(UnstableTimeStepError, match=r"time.dt = 6.7e-08 s exceeds .* largest stable arlequin.kappa"):
+        build_solver("arlequin", reduced_crack("arlequin.kappa=1e8"))

@@ -8,31 +8,13 @@ import math
 import numpy as np
 import pytest
 import scipy.sparse.linalg as spla
+from plate_coupling_cases import DT, TRANSIT, bump, small
 
-from pdfe.cases import load_case
 from pdfe.reproduction.plate_experiments import modified_energy
 from pdfe.reproduction.schwarz_spectra import discrete_growth_rate, growth_rate
 from pdfe.solvers.couplings.plate_splice import assemble
 from pdfe.solvers.integrators.central_difference import CentralDifferenceSolver
 from pdfe.solvers.registry import build_solver
-
-DT = 1e-6
-TRANSIT = 0.04 / math.sqrt(1e9 / (7800 * (1 - 1 / 9)))
-
-
-def small(*extra, periodic=True, Lx=0.04, Ly=0.02, x_I=0.02):
-    """The small plate (periodic in y: plate_wave's drive; else plate_point_source's free edges)."""
-    common = [f"geometry.Lx={Lx}", f"geometry.Ly={Ly}", f"coupling.x_interface={x_I}"]
-    if periodic:
-        return load_case("plate_wave", common + list(extra))
-    src = [f"loading.source.xc={0.75 * Lx}", f"loading.source.yc={0.5 * Ly}", "metrics.edge_exclusion=0.002"]
-    return load_case("plate_point_source", common + src + list(extra))
-
-
-def _bump(x):
-    """u_x = 1e-6 m exp(-r^2 / (3 mm)^2) about (0.03, 0.01) m."""
-    r2 = (x[:, 0] - 0.03) ** 2 + (x[:, 1] - 0.01) ** 2
-    return np.column_stack([1e-6 * np.exp(-r2 / 0.003**2), 0 * x[:, 0]]).ravel()
 
 
 def _free(m):
@@ -156,7 +138,7 @@ def test_symmetric_form_conserves_energy_over_100_transits(dx_fe):
         stiffness=m.stiffness,
         dt=DT,
         fixed=m.fixed_dofs,
-        u0=_bump(m.x),
+        u0=bump(m.x),
         dt_critical=math.inf,
     )
     h0 = modified_energy(s, DT)

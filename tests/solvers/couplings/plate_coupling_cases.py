@@ -1,0 +1,105 @@
+"""Case builders shared by the plate Arlequin and Splice tests (test_plate_arlequin.py, test_plate_splice.py).
+
+Elastic: the small plate of SPEC "2D" (0.04 x 0.02 m, x = 0 fixed, x_I in the middle), a P-wave transit and a bump
+start in PD. Breaking: SPEC's crack-branching plate reduced as tests/coupling_manager/test_coupled_fracture.py's
+REDUCED (40 x 16 mm, 4 MPa), for methods arlequin and splice against full PD on the same grid.
+"""
+
+import math
+
+import numpy as np
+
+from pdfe.cases import load_case
+
+DT = 1e-6
+TRANSIT = 0.04 / math.sqrt(1e9 / (7800 * (1 - 1 / 9)))  # one P-wave transit of the small plate (s)
+
+#: SPEC's crack-branching plate reduced to 40 x 16 mm (the notch to the centre; 4 MPa: the crack starts at 2.3 us,
+#: branches at 9.4-9.8 us), x_I = -10 mm (the same overrides as tests/coupling_manager/test_coupled_fracture.py)
+REDUCED_CRACK = [
+    "geometry.Lx=0.04",
+    "geometry.Ly=0.016",
+    "geometry.origin=[-0.02,-0.008]",
+    "cracks=[{x0=-0.02,y0=0.0,x1=0.0,y1=0.0}]",
+    "time.t_end=1.2e-5",
+    "time.snapshot_times=[6e-6,1.2e-5]",
+    "coupling.x_interface=-0.01",
+    "loading.tractions=[{edge='top',sigma=4e6},{edge='bottom',sigma=4e6}]",
+]
+SHORT_CRACK = ["time.t_end=4e-6", "time.snapshot_times=[2e-6,4e-6]"]
+
+
+def small(*extra, periodic=True, Lx=0.04, Ly=0.02, x_I=0.02):
+    """The small plate (periodic in y: plate_wave's drive; else plate_point_source's free edges, no drive)."""
+    common = [f"geometry.Lx={Lx}", f"geometry.Ly={Ly}", f"coupling.x_interface={x_I}"]
+    if periodic:
+        return load_case("plate_wave", common + list(extra))
+    src = [f"loading.source.xc={0.75 * Lx}", f"loading.source.yc={0.5 * Ly}", "metrics.edge_exclusion=0.002"]
+    return load_case("plate_point_source", common + src + list(extra))
+
+
+def bump(x):
+    """u_x = 1e-6 m exp(-r^2 / (3 mm)^2) about (0.03, 0.01) m: waves at every angle from the PD side."""
+    r2 = (x[:, 0] - 0.03) ** 2 + (x[:, 1] - 0.01) ** 2
+    return np.column_stack([1e-6 * np.exp(-r2 / 0.003**2), 0 * x[:, 0]]).ravel()
+
+
+def reduced_crack(*extra):
+    """The reduced crack-branching plate with ``extra`` overrides."""
+    return load_case("crack_branching", REDUCED_CRACK + list(extra))
+
+
+def energy_balance(solver, steps: int) -> tuple[float, float]:
+    """March a breaking solver under constant (step) tractions ``steps`` steps: ((K + U + nominal) / W, broken bonds),
+    W = f_ext . u the tractions' work (a constant force), U the intact bonds' and the linear part's (FE, penalty)."""
+    for _ in range(steps):
+        solver.step()
+        solver.commit()
+    e = solver.energies()
+    work = float(solver.f_ext @ solver.fields()["u"].reshape(-1))
+    return (e["kinetic"] + e["strain"] + solver.nominal_fracture_energy()) / work, solver.fracture_energies()[
+        "broken_bonds"
+    ]
+
+
+def crack_events(arrays) -> dict:
+    """From a fracture run's crack samples: the first sample with a bond broken by the load (s), the first sample
+    from which the line behind the tip crosses two or more damaged runs to the end (s), the final broken count."""
+    t, runs, broken = arrays["crack_tip_t"], arrays["crack_runs"], arrays["crack_broken_bonds"]
+    hit = np.flatnonzero(broken > 0)
+    single = np.flatnonzero(runs < 2)
+    k = single[-1] + 1 if single.size else 0
+    return {
+        "initiation": float(t[hit[0]]) if hit.size else math.nan,
+        "branching": float(t[k]) if k < t.size else math.nan,
+        "broken": float(broken[-1]),
+    }
+
+
+def crack_against_full_pd(method: str):
+    """The reduced crack plate by ``method`` (in process): its metrics, its crack events and full PD's (the cached
+    PD reference on the same grid, the one the run's comparison metrics use: computed once per session)."""
+    import pdfe
+    from pdfe.coupling_manager.references import reference_result
+
+    case = reduced_crack()
+    r = pdfe.run(case, method)
+    return r.metrics, crack_events(r.arrays), crack_events(reference_result(case, "pd")), case
+
+
+def stop_at_the_zone(method: str, tmp_path, capsys):
+    """x_I = -1 mm on the short reduced plate through the CLI: (exit code, metrics.json, result.npz, case)."""
+    import json
+
+    from pdfe.cli import main
+
+    out = tmp_path / method
+    sets = [a for s in REDUCED_CRACK + SHORT_CRACK + ["coupling.x_interface=-0.001"] for a in ("--set", s)]
+    code = main(["run", "crack_branching", "--method", method, *sets, "--out", str(out)])
+    capsys.readouterr()
+    return (
+        code,
+        json.loads((out / "metrics.json").read_text()),
+        np.load(out / "result.npz"),
+        reduced_crack(*SHORT_CRACK),
+    )
