@@ -7,6 +7,7 @@
     python bench/crack_coupled.py --png docs/figures/fracture-coupled      # damage of both runs at t_end
     python bench/crack_coupled.py --steps 15                # per-step costs only (chunks of 20 steps, medians)
     python bench/crack_coupled.py --bonds                   # the broken-bond sets of full PD and the coupled run
+    python bench/crack_coupled.py --methods pd inproc arlequin splice   # the monolithic Arlequin and Splice too
 
 Prints the load average, the sizes (PD nodes and bonds against the full plate's, FE nodes, the junction's x_a and
 critical step), per method the loop time (median and all rounds: ``metrics.loop_seconds``, the time stepping with
@@ -28,7 +29,13 @@ import numpy as np
 import pdfe
 from pdfe.cases import load_case
 
-METHODS = {"pd": ("pd", None), "zmq": ("schwarz", None), "inproc": ("schwarz", {"solvers": "inproc"})}
+METHODS = {
+    "pd": ("pd", None),
+    "zmq": ("schwarz", None),
+    "inproc": ("schwarz", {"solvers": "inproc"}),
+    "arlequin": ("arlequin", None),
+    "splice": ("splice", None),
+}
 SHOWN = [
     ("crack_initiation_time", 1e6, "us"),
     ("crack_tip_speed", 1.0, "m/s"),
@@ -70,6 +77,32 @@ def sizes(case) -> None:
         f"{j.n_fine / (j.n_fine + j.n_coarse):.1%}; critical step "
         f"{j.critical_time_step:.4g} s (dt = {case.time.dt:.3g} s, {case.time.dt / j.critical_time_step:.1%})"
     )
+
+
+def monolithic_sizes(case, keys: list[str]) -> None:
+    """The breaking Arlequin and Splice plates' sizes and critical steps (docs/fracture.md, section 10)."""
+    from pdfe.solvers.integrators.dt_cache import critical_time_step_cached
+    from pdfe.solvers.plate.factory import plate_grid
+
+    n_full, nb_full = plate_grid(case).shape[0], _full_bonds(case)
+    for k in keys:
+        if k == "arlequin":
+            from pdfe.solvers.couplings.plate_arlequin_fracture import assemble_fracture
+
+            m = assemble_fracture(case)
+            where = f"band [{m.x_lo * 1e3:.3f}, {m.x_hi * 1e3:.3f}] mm, kappa {m.kappa_node:.3g} N/m"
+        elif k == "splice":
+            from pdfe.solvers.couplings.plate_splice_fracture import assemble_fracture
+
+            m = assemble_fracture(case)
+            where = f"x_I = {m.x_I * 1e3:.3f} mm, {m.n_virtual} virtual points"
+        else:
+            continue
+        dt_c = critical_time_step_cached(m.mass, m.tangent(), np.ones(m.mass.size, dtype=bool))
+        print(
+            f"{k}: {where}; PD {m.n_pd} nodes ({m.n_pd / n_full:.1%}), {m.bonds.n} bonds ({m.bonds.n / nb_full:.1%}); "
+            f"FE {m.n_fe} nodes; critical step {dt_c:.4g} s (dt at {case.time.dt / dt_c:.1%})"
+        )
 
 
 def _full_bonds(case) -> int:
@@ -299,6 +332,7 @@ def main() -> None:
     print(f"load average: {os.getloadavg()[0]:.2f}; numba threads: {threads}; cores: {os.cpu_count()}")
     case = load_case("crack_branching", args.overrides)
     sizes(case)
+    monolithic_sizes(case, args.methods)
     if args.x_interface:
         study(args.overrides, args.x_interface)
         return

@@ -191,13 +191,13 @@ def test_breaking_arlequin_against_full_pd_on_the_reduced_crack_plate():
 
 
 def test_breaking_arlequin_energy_balance_and_the_band_stays_intact():
-    """Step tractions: work = kinetic + strain (bonds, FE, penalty) + nominal fracture energy to 2e-3 after 8 us
+    """Step tractions: work = kinetic + strain (bonds, FE, penalty) + nominal fracture energy to 1e-3 after 8 us
     (about 300 bonds broken); no bond of weight < 1 (the band's) breaks, and the band's PD nodes keep no damage but
     the notch's."""
     s = build_solver("arlequin", reduced_crack())
     balance, broken = energy_balance(s, 120)
     assert broken > 100
-    assert balance == pytest.approx(1.0, abs=2e-3)
+    assert balance == pytest.approx(1.0, abs=1e-3)
     model = assemble_fracture(reduced_crack())
     band = model.bonds.g < 1.0
     assert np.all(model.states[band] & NO_FAIL) and np.all(model.states[~band & ~nofail_rows(model)] & NO_FAIL == 0)

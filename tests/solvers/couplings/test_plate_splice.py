@@ -8,12 +8,24 @@ import math
 import numpy as np
 import pytest
 import scipy.sparse.linalg as spla
-from plate_coupling_cases import DT, TRANSIT, bump, small
+from plate_coupling_cases import (
+    DT,
+    TRANSIT,
+    bump,
+    crack_against_full_pd,
+    energy_balance,
+    reduced_crack,
+    small,
+    stop_at_the_zone,
+)
 
+from pdfe.cli import EXIT_RUN_FAILED
 from pdfe.reproduction.plate_experiments import modified_energy
 from pdfe.reproduction.schwarz_spectra import discrete_growth_rate, growth_rate
 from pdfe.solvers.couplings.plate_splice import assemble
+from pdfe.solvers.couplings.plate_splice_fracture import assemble_fracture
 from pdfe.solvers.integrators.central_difference import CentralDifferenceSolver
+from pdfe.solvers.plate.pmb import NO_FAIL
 from pdfe.solvers.registry import build_solver
 
 
@@ -156,3 +168,49 @@ def test_refusals_name_the_field():
         assemble(small("coupling.x_interface=0.003"))
     with pytest.raises(ValueError, match=r"splice.variant"):
         small("splice.variant=both")
+
+
+# -- breaking bonds (material.G0): solvers/couplings/plate_splice_fracture.py -----------------------------------------
+def test_breaking_splice_against_full_pd_on_the_reduced_crack_plate():
+    """SPEC "Fracture" targets on the reduced plate (x_I = -10 mm, the symmetric splice): the tip within one delta of
+    full PD's at every 0.5 us sample (measured: equal at every sample), initiation and branching at the same sample,
+    the bonds broken by the load within 3 % (2,401 against 2,419), no cracked node farther than delta from full PD's."""
+    m, ev, ref, case = crack_against_full_pd("splice")
+    assert m["status"] == "ok" and m["coupling_zone"] == pytest.approx([-0.011, -0.009], abs=1e-12)
+    assert m["crack_branching_time"] == ev["branching"] and m["broken_bonds"] == ev["broken"]
+    assert m["crack_tip_difference_max"] <= case.delta
+    assert ev["initiation"] == ref["initiation"]
+    assert abs(ev["branching"] - ref["branching"]) <= 1e-6
+    assert abs(ev["broken"] / ref["broken"] - 1) < 0.03
+    assert m["cracked_nodes_apart_share"] == 0.0
+
+
+def test_breaking_splice_energy_balance_and_virtual_bonds_stay_intact():
+    """Step tractions: work = kinetic + strain (bonds, FE) + nominal fracture energy to 1e-3 after 8 us; every bond to
+    a virtual point (the FE field) is no-fail, and none of them breaks."""
+    case = reduced_crack()
+    s = build_solver("splice", case)
+    balance, broken = energy_balance(s, 120)
+    assert broken > 100
+    assert balance == pytest.approx(1.0, abs=1e-3)
+    m = assemble_fracture(case)
+    virtual = m.bonds.i < m.n_virtual
+    assert np.all(m.states[virtual] & NO_FAIL)
+    assert not np.any(s.broken() & ~s._notch & virtual)
+
+
+def test_breaking_splice_stops_when_damage_reaches_the_interface(tmp_path, capsys):
+    """x_I = -1 mm: the crack's first damage lies within schwarz.damage_margin of the zone (x_I - delta, x_I + delta):
+    exit 3, status damage_at_interface naming time, position and distance, every committed step kept."""
+    code, metrics, res, case = stop_at_the_zone("splice", tmp_path, capsys)
+    assert code == EXIT_RUN_FAILED and metrics["status"] == "damage_at_interface"
+    msg = metrics["error"]
+    assert "damage at t = " in msg and " s at (" in msg and "m from the coupling zone" in msg and "damage_margin" in msg
+    last = metrics["last_committed_step"]
+    assert 0 < last < case.n_steps and res["t"][-1] == pytest.approx(last * case.time.dt)
+    assert res["crack_tip_t"][-1] == pytest.approx(last * case.time.dt)
+
+
+def test_breaking_splice_refuses_the_nonsymmetric_form():
+    with pytest.raises(ValueError, match=r"splice.variant = 'nonsymmetric' with material.G0.*valid: 'symmetric'"):
+        build_solver("splice", reduced_crack("splice.variant=nonsymmetric"))
