@@ -152,10 +152,11 @@ def timing(case, rounds: int, keys: list[str]) -> dict:
     return last
 
 
-def step_costs(case, chunks: int, steps: int = 20) -> None:
+def step_costs(case, chunks: int, steps: int = 20, monolithic: tuple[str, ...] = ()) -> None:
     """Wall time per step (ms) of full PD (``step`` + ``commit``) and of the coupled pair in process (the direct data
     path's loop, ``exchange_steps`` of both solvers), chunks of ``steps`` steps alternated, medians over ``chunks``:
-    the per-step cost without warm-up and less exposed to the other jobs on the machine than whole runs."""
+    the per-step cost without warm-up and less exposed to the other jobs on the machine than whole runs.
+    ``monolithic``: methods ("arlequin", "splice") whose single solver is timed alongside, in the same alternation."""
     import time
 
     from pdfe.coupling_manager.plate_coupling import coincident_pairs
@@ -168,6 +169,8 @@ def step_costs(case, chunks: int, steps: int = 20) -> None:
     w_fe = coincident_pairs(pi.layer_x("zone_force"), fi.layer_x("zone_force_in"), 1e-9)
     w_pd = coincident_pairs(fi.layer_x("zone_force"), pi.layer_x("zone_force_in"), 1e-9)
     t_full, t_pair, t_pd = [], [], []
+    mono = {k: build_solver(k, case) for k in monolithic}
+    t_mono: dict[str, list[float]] = {k: [] for k in mono}
     n = 0
     for _ in range(chunks):
         t0 = time.perf_counter()
@@ -175,6 +178,12 @@ def step_costs(case, chunks: int, steps: int = 20) -> None:
             full.step()
             full.commit()
         t_full.append((time.perf_counter() - t0) / steps)
+        for k, sv in mono.items():
+            t0 = time.perf_counter()
+            for _ in range(steps):
+                sv.step()
+                sv.commit()
+            t_mono[k].append((time.perf_counter() - t0) / steps)
         t0 = time.perf_counter()
         run_pair(
             exchange_steps(fe, "zone_force", "zone_force_in", w_fe, n, steps),
@@ -195,6 +204,9 @@ def step_costs(case, chunks: int, steps: int = 20) -> None:
         f"(ratio {ms / mf:.3f}); bonds {pd.rows.n_bonds} / {full.rows.n_bonds} = "
         f"{pd.rows.n_bonds / full.rows.n_bonds:.3f}"
     )
+    for k, sv in mono.items():
+        mk = statistics.median(t_mono[k]) * 1e3
+        print(f"  {k}: {mk:.2f} ms per step (ratio to full PD {mk / mf:.3f}); bonds {sv.rows.n_bonds}")
 
 
 def side_by_side(results: dict) -> None:
@@ -337,7 +349,7 @@ def main() -> None:
         study(args.overrides, args.x_interface)
         return
     if args.steps:
-        step_costs(case, args.steps)
+        step_costs(case, args.steps, monolithic=tuple(k for k in args.methods if k in ("arlequin", "splice")))
         return
     if args.bonds:
         bond_sets(case)

@@ -49,17 +49,12 @@ def reduced_crack(*extra):
     return load_case("crack_branching", REDUCED_CRACK + list(extra))
 
 
-def energy_balance(solver, steps: int) -> tuple[float, float]:
-    """March a breaking solver under constant (step) tractions ``steps`` steps: ((K + U + nominal) / W, broken bonds),
-    W = f_ext . u the tractions' work (a constant force), U the intact bonds' and the linear part's (FE, penalty)."""
-    for _ in range(steps):
-        solver.step()
-        solver.commit()
+def energy_balance(solver) -> float:
+    """(K + U + nominal fracture energy) / W of a breaking solver under constant (step) tractions, W = f_ext . u the
+    tractions' work (a constant force), U the intact bonds' and the linear part's (FE, penalty) strain energy."""
     e = solver.energies()
     work = float(solver.f_ext @ solver.fields()["u"].reshape(-1))
-    return (e["kinetic"] + e["strain"] + solver.nominal_fracture_energy()) / work, solver.fracture_energies()[
-        "broken_bonds"
-    ]
+    return (e["kinetic"] + e["strain"] + solver.nominal_fracture_energy()) / work
 
 
 def crack_events(arrays) -> dict:
@@ -103,3 +98,41 @@ def stop_at_the_zone(method: str, tmp_path, capsys):
         np.load(out / "result.npz"),
         reduced_crack(*SHORT_CRACK),
     )
+
+
+def far_forces_and_full_pd(method: str, beyond: float):
+    """The breaking ``method`` solver's and full PD's internal forces (N, [n, 2]) at one random displacement field
+    (1e-7 m: bonds stretched, none beyond s0) on the PD nodes with x > ``beyond`` (m), matched by position."""
+    from pdfe.solvers.registry import build_solver
+
+    case = reduced_crack(*SHORT_CRACK)
+    s, full = build_solver(method, case), build_solver("pd", case, "reference")
+    rng = np.random.default_rng(7)
+    u_full = 1e-7 * rng.standard_normal(full.x.size)
+    idx = {tuple(np.round(p / case.pd.dx, 6)): k for k, p in enumerate(full.x)}
+    mine = np.array([idx.get(tuple(np.round(p / case.pd.dx, 6)), -1) for p in s.x])
+    pd_nodes = np.flatnonzero(mine >= 0)
+    u = np.zeros(s.x.size)
+    u.reshape(-1, 2)[pd_nodes] = u_full.reshape(-1, 2)[mine[pd_nodes]]
+    far = pd_nodes[s.x[pd_nodes, 0] > beyond]
+    f, fr = s.pmb_force(u).reshape(-1, 2), full.pmb_force(u_full).reshape(-1, 2)
+    return f[far], fr[mine[far]]
+
+
+def resumed_and_uninterrupted(method: str, first: int = 40, then: int = 40):
+    """The breaking ``method`` solver on the reduced crack plate (4 MPa, the crack running from step 35 on) after
+    ``first + then`` steps, uninterrupted, and resumed from ``export_state`` at step ``first`` into a fresh solver."""
+    from pdfe.solvers.registry import build_solver
+
+    case = reduced_crack()
+    a = build_solver(method, case)
+    for _ in range(first):
+        a.step()
+        a.commit()
+    b = build_solver(method, case)
+    b.import_state(a.export_state())
+    for s in (a, b):
+        for _ in range(then):
+            s.step()
+            s.commit()
+    return a, b

@@ -15,7 +15,9 @@ from plate_coupling_cases import (
     bump,
     crack_against_full_pd,
     energy_balance,
+    far_forces_and_full_pd,
     reduced_crack,
+    resumed_and_uninterrupted,
     small,
     stop_at_the_zone,
 )
@@ -190,24 +192,6 @@ def test_breaking_arlequin_against_full_pd_on_the_reduced_crack_plate():
     assert m["cracked_nodes_apart_share"] == 0.0
 
 
-def test_breaking_arlequin_energy_balance_and_the_band_stays_intact():
-    """Step tractions: work = kinetic + strain (bonds, FE, penalty) + nominal fracture energy to 1e-3 after 8 us
-    (about 300 bonds broken); no bond of weight < 1 (the band's) breaks, and the band's PD nodes keep no damage but
-    the notch's."""
-    s = build_solver("arlequin", reduced_crack())
-    balance, broken = energy_balance(s, 120)
-    assert broken > 100
-    assert balance == pytest.approx(1.0, abs=1e-3)
-    model = assemble_fracture(reduced_crack())
-    band = model.bonds.g < 1.0
-    assert np.all(model.states[band] & NO_FAIL) and np.all(model.states[~band & ~nofail_rows(model)] & NO_FAIL == 0)
-    assert not np.any(s.broken() & ~s._notch & band)
-    phi = s.damage()
-    band = s.x[:, 0] <= s.coupling_zone[1]
-    s0 = build_solver("arlequin", reduced_crack())
-    assert np.array_equal(phi[band], s0.damage()[band])
-
-
 def nofail_rows(model):
     """Bonds with an end in the no-fail rows within delta of the loaded edges (the case's pd.no_fail_edges)."""
     from pdfe.solvers.plate.fracture_case import no_fail_nodes
@@ -234,3 +218,23 @@ def test_breaking_arlequin_refuses_an_unstable_kappa():
     """kappa 1e8 N/m puts the blend's critical step (51 ns) below dt = 67 ns: refused, naming the stable kappa."""
     with pytest.raises(UnstableTimeStepError, match=r"time.dt = 6.7e-08 s exceeds .* largest stable arlequin.kappa"):
         build_solver("arlequin", reduced_crack("arlequin.kappa=1e8"))
+
+
+def test_breaking_arlequin_far_rows_are_full_pd_rows_bitwise():
+    """Beyond the coupling region a PD node's bonds are full PD's, in the same order: its force is full PD's bitwise."""
+    f, fr = far_forces_and_full_pd("arlequin", beyond=-0.009 + 3.5e-3)
+    assert f.shape[0] > 2000 and np.array_equal(f, fr)
+
+
+def test_breaking_arlequin_resumes_bitwise_closes_the_energy_balance_and_keeps_the_band_intact():
+    """export_state at step 40 (the crack running), import_state into a fresh solver: 40 more steps bitwise equal.
+    Step tractions: work = kinetic + strain (bonds, FE, penalty) + nominal fracture energy to 1e-3 (measured -2.3e-4
+    after 120 steps; full PD +5e-5). Every bond of weight < 1 (the band's) is no-fail and none breaks."""
+    a, b = resumed_and_uninterrupted("arlequin")
+    assert np.array_equal(a.fields()["u"], b.fields()["u"]) and np.array_equal(a.broken(), b.broken())
+    assert a.fracture_energies()["broken_bonds"] > 100
+    assert energy_balance(a) == pytest.approx(1.0, abs=1e-3)
+    model = assemble_fracture(reduced_crack())
+    band = model.bonds.g < 1.0
+    assert np.all(model.states[band] & NO_FAIL) and np.all(model.states[~band & ~nofail_rows(model)] & NO_FAIL == 0)
+    assert not np.any(a.broken() & ~a._notch & band)

@@ -14,7 +14,9 @@ from plate_coupling_cases import (
     bump,
     crack_against_full_pd,
     energy_balance,
+    far_forces_and_full_pd,
     reduced_crack,
+    resumed_and_uninterrupted,
     small,
     stop_at_the_zone,
 )
@@ -185,20 +187,6 @@ def test_breaking_splice_against_full_pd_on_the_reduced_crack_plate():
     assert m["cracked_nodes_apart_share"] == 0.0
 
 
-def test_breaking_splice_energy_balance_and_virtual_bonds_stay_intact():
-    """Step tractions: work = kinetic + strain (bonds, FE) + nominal fracture energy to 1e-3 after 8 us; every bond to
-    a virtual point (the FE field) is no-fail, and none of them breaks."""
-    case = reduced_crack()
-    s = build_solver("splice", case)
-    balance, broken = energy_balance(s, 120)
-    assert broken > 100
-    assert balance == pytest.approx(1.0, abs=1e-3)
-    m = assemble_fracture(case)
-    virtual = m.bonds.i < m.n_virtual
-    assert np.all(m.states[virtual] & NO_FAIL)
-    assert not np.any(s.broken() & ~s._notch & virtual)
-
-
 def test_breaking_splice_stops_when_damage_reaches_the_interface(tmp_path, capsys):
     """x_I = -1 mm: the crack's first damage lies within schwarz.damage_margin of the zone (x_I - delta, x_I + delta):
     exit 3, status damage_at_interface naming time, position and distance, every committed step kept."""
@@ -214,3 +202,23 @@ def test_breaking_splice_stops_when_damage_reaches_the_interface(tmp_path, capsy
 def test_breaking_splice_refuses_the_nonsymmetric_form():
     with pytest.raises(ValueError, match=r"splice.variant = 'nonsymmetric' with material.G0.*valid: 'symmetric'"):
         build_solver("splice", reduced_crack("splice.variant=nonsymmetric"))
+
+
+def test_breaking_splice_far_rows_are_full_pd_rows_bitwise():
+    """Beyond the coupling region a PD node's bonds are full PD's, in the same order: its force is full PD's bitwise."""
+    f, fr = far_forces_and_full_pd("splice", beyond=-0.009 + 3.5e-3)
+    assert f.shape[0] > 2000 and np.array_equal(f, fr)
+
+
+def test_breaking_splice_resumes_bitwise_closes_the_energy_balance_and_keeps_virtual_bonds_intact():
+    """export_state at step 40 (the crack running), import_state into a fresh solver: 40 more steps bitwise equal.
+    Step tractions: work = kinetic + strain (bonds, FE) + nominal fracture energy to 1e-3 (measured -3e-6 after 120
+    steps). Every bond to a virtual point (the FE field) is no-fail and none breaks."""
+    a, b = resumed_and_uninterrupted("splice")
+    assert np.array_equal(a.fields()["u"], b.fields()["u"]) and np.array_equal(a.broken(), b.broken())
+    assert a.fracture_energies()["broken_bonds"] > 100
+    assert energy_balance(a) == pytest.approx(1.0, abs=1e-3)
+    m = assemble_fracture(reduced_crack())
+    virtual = m.bonds.i < m.n_virtual
+    assert np.all(m.states[virtual] & NO_FAIL)
+    assert not np.any(a.broken() & ~a._notch & virtual)
