@@ -178,7 +178,9 @@ def run(
         where = f"; results up to the last committed step are in {output.path}" if output.path is not None else ""
         resume_hint = (
             f" (continue with: pdfe run --resume {output.path})"
-            if output.path is not None and (output.path / ckpt.FILE).is_file()
+            if output.path is not None
+            and (output.path / ckpt.FILE).is_file()
+            and result.status != "damage_at_interface"  # refused by --resume: the crack reached the coupling zone
             else ""
         )
         raise RunFailed(f"{result.metrics.get('error')}{where}{resume_hint}", result, outcome.signum)

@@ -245,13 +245,18 @@ def largest_stable_kappa(model: ArlequinModel, free: np.ndarray, dt: float, rel_
 def build_arlequin(case: Case, role: str = "reference") -> CentralDifferenceSolver:
     """The penalty-Arlequin FE|PD solver of ``case`` (kind ``arlequin``); its coupling zone
     (reported by ``describe()``) is the overlap (x_lo, x_hi) in m. A plate case (dim = 2) gets the
-    overlap band of ``solvers.couplings.plate_arlequin``.
+    overlap band of ``solvers.couplings.plate_arlequin``, a breaking one (``material.G0``) that of
+    ``solvers.couplings.plate_arlequin_fracture``.
 
     Refuses (UnstableTimeStepError) a kappa for which dt exceeds the critical time step, naming
     the largest stable kappa and the largest stable dt.
     """
     check_role(role, ("reference",), "arlequin")
     check_dim(case, (1, 2), "arlequin")
+    if case.dim == 2 and case.fracture:  # breaking bonds: solvers.couplings.plate_arlequin_fracture
+        from pdfe.solvers.couplings.plate_arlequin_fracture import build_arlequin_fracture
+
+        return build_arlequin_fracture(case)
     if case.dim == 2:  # the plate's overlap band (solvers.couplings.plate_arlequin)
         from pdfe.solvers.couplings.plate_arlequin import build_plate_arlequin
 

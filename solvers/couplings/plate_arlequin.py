@@ -264,10 +264,12 @@ def build_plate_arlequin(case, role: str = "reference"):
     from pdfe.solvers.integrators.central_difference import CentralDifferenceSolver
     from pdfe.solvers.plate.factory import _probes, edge_drive, point_source
 
-    if case.fracture:  # the PMB bonds break: solvers.couplings.plate_arlequin_fracture
-        from pdfe.solvers.couplings.plate_arlequin_fracture import build_arlequin_fracture
-
-        return build_arlequin_fracture(case)
+    if case.fracture:
+        raise ValueError(
+            f"case {case.name!r} breaks bonds (material.G0): its arlequin plate is "
+            "solvers.couplings.plate_arlequin_fracture "
+            "(build it with build_solver('arlequin', case))"
+        )
     model = assemble(case)
     x = model.x
     drive = edge_drive(case, x, case.delta)

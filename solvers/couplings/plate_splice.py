@@ -209,10 +209,12 @@ def build_plate_splice(case, role: str = "reference"):
     from pdfe.solvers.integrators.central_difference import CentralDifferenceSolver
     from pdfe.solvers.plate.factory import _probes, edge_drive, point_source
 
-    if case.fracture:  # the PMB bonds break: solvers.couplings.plate_splice_fracture
-        from pdfe.solvers.couplings.plate_splice_fracture import build_splice_fracture
-
-        return build_splice_fracture(case)
+    if case.fracture:
+        raise ValueError(
+            f"case {case.name!r} breaks bonds (material.G0): its splice plate is "
+            "solvers.couplings.plate_splice_fracture "
+            "(build it with build_solver('splice', case))"
+        )
     m = assemble(case)
     x = m.x
     drive = edge_drive(case, x, case.delta)

@@ -247,6 +247,10 @@ def build_splice(case: Case, role: str = "reference") -> CentralDifferenceSolver
     """
     check_role(role, ("reference",), "splice")
     check_dim(case, (1, 2), "splice")
+    if case.dim == 2 and case.fracture:  # breaking bonds: solvers.couplings.plate_splice_fracture
+        from pdfe.solvers.couplings.plate_splice_fracture import build_splice_fracture
+
+        return build_splice_fracture(case)
     if case.dim == 2:  # PD bonds into the FE plate's shape functions (solvers.couplings.plate_splice)
         from pdfe.solvers.couplings.plate_splice import build_plate_splice
 

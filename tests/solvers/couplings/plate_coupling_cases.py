@@ -83,15 +83,18 @@ def crack_against_full_pd(method: str):
 
 
 def stop_at_the_zone(method: str, tmp_path, capsys):
-    """x_I = -1 mm on the short reduced plate through the CLI: (exit code, metrics.json, result.npz, case)."""
+    """x_I = -1 mm on the short reduced plate through the CLI with restart files: (exit code, metrics.json, result.npz,
+    case); ``pdfe run --resume`` of it is refused (exit 2, naming the status) and the stop's message offers none."""
     import json
 
-    from pdfe.cli import main
+    from pdfe.cli import EXIT_BAD_INPUT, main
 
     out = tmp_path / method
     sets = [a for s in REDUCED_CRACK + SHORT_CRACK + ["coupling.x_interface=-0.001"] for a in ("--set", s)]
-    code = main(["run", "crack_branching", "--method", method, *sets, "--out", str(out)])
-    capsys.readouterr()
+    code = main(["run", "crack_branching", "--method", method, *sets, "--checkpoint-every", "10", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert "--resume" not in err  # no hint to continue: --resume refuses a run the crack stopped
+    assert main(["run", "--resume", str(out)]) == EXIT_BAD_INPUT and "damage_at_interface" in capsys.readouterr().err
     return (
         code,
         json.loads((out / "metrics.json").read_text()),
