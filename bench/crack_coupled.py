@@ -8,6 +8,7 @@
     python bench/crack_coupled.py --steps 15                # per-step costs only (chunks of 20 steps, medians)
     python bench/crack_coupled.py --bonds                   # the broken-bond sets of full PD and the coupled run
     python bench/crack_coupled.py --methods pd inproc arlequin splice   # the monolithic Arlequin and Splice too
+    python bench/crack_coupled.py --kappa 1e6 5e6 2e7 4e7 1e8           # the breaking Arlequin's penalty study
 
 Prints the load average, the sizes (PD nodes and bonds against the full plate's, FE nodes, the junction's x_a and
 critical step), per method the loop time (median and all rounds: ``metrics.loop_seconds``, the time stepping with
@@ -255,6 +256,44 @@ def plots(results: dict, case, stem: str) -> None:
     print(f"wrote {out}")
 
 
+def kappa_study(case_args: list[str], kappas: list[float]) -> None:
+    """The breaking Arlequin plate at each penalty ``kappas`` (N/m per coupled PD point) against full PD: the crack
+    targets and the blend's critical step (a kappa above the stable one is refused: its message is shown)."""
+    base = load_case("crack_branching", case_args)
+    ref = run(base, "pd").metrics
+    print(
+        f"\nArlequin kappa study (full PD branches at {ref['crack_branching_time'] * 1e6:.2f} us, x = "
+        f"{ref['crack_branching_x'] * 1e3:.2f} mm, {ref['broken_bonds']:.0f} bonds broken):"
+    )
+    print(
+        f"{'kappa N/m':>10s} {'status':>12s} {'dt_crit ns':>10s} {'tip diff mm':>11s} {'branch us':>9s} "
+        f"{'branch x mm':>11s} {'bonds':>6s} {'apart':>6s} {'differ':>6s} {'E/(G0 h l)':>10s}"
+    )
+    from pdfe.solvers.couplings.plate_arlequin_fracture import assemble_fracture
+    from pdfe.solvers.integrators.dt_cache import critical_time_step_cached
+
+    nan = float("nan")
+    model = assemble_fracture(base)
+    free = np.ones(model.mass.size, dtype=bool)
+    for k in kappas:
+        case = load_case("crack_branching", case_args + [f"arlequin.kappa={k}"])
+        dt_c = critical_time_step_cached(model.mass, model.tangent(k), free)
+        try:
+            m = run(case, "arlequin").metrics
+        except pdfe.RunFailed as err:
+            m = err.result.metrics
+        except Exception as err:  # noqa: BLE001 - a refused kappa: its message is the result
+            print(f"{k:10.3g} refused (dt_crit {dt_c * 1e9:.2f} ns): {err}")
+            continue
+        print(
+            f"{k:10.3g} {m['status']:>12s} {dt_c * 1e9:10.2f} "
+            f"{m.get('crack_tip_difference_max', nan) * 1e3:11.3f} {m.get('crack_branching_time', nan) * 1e6:9.2f} "
+            f"{m.get('crack_branching_x', nan) * 1e3:11.2f} {m.get('broken_bonds', nan):6.0f} "
+            f"{m.get('cracked_nodes_apart_share', nan):6.3f} {m.get('cracked_nodes_differing_share', nan):6.3f} "
+            f"{m.get('fracture_energy_nominal_over_G0_length', nan):10.3f}"
+        )
+
+
 def study(case_args: list[str], positions: list[float]) -> None:
     base = load_case("crack_branching", case_args)
     ref = run(base, "pd")
@@ -338,6 +377,7 @@ def main() -> None:
     ap.add_argument("--png", default=None, help="path stem of a damage plot of full PD and the coupled run")
     ap.add_argument("--steps", type=int, default=0, metavar="CHUNKS", help="per-step costs over this many chunks only")
     ap.add_argument("--bonds", action="store_true", help="compare the broken-bond sets (in process) only")
+    ap.add_argument("--kappa", type=float, nargs="+", default=None, help="the breaking Arlequin's kappa study (N/m)")
     args = ap.parse_args()
     numba = __import__("importlib").util.find_spec("numba") is not None
     threads = __import__("numba").config.NUMBA_NUM_THREADS if numba else "no numba"
@@ -347,6 +387,9 @@ def main() -> None:
     monolithic_sizes(case, args.methods)
     if args.x_interface:
         study(args.overrides, args.x_interface)
+        return
+    if args.kappa:
+        kappa_study(args.overrides, args.kappa)
         return
     if args.steps:
         step_costs(case, args.steps, monolithic=tuple(k for k in args.methods if k in ("arlequin", "splice")))

@@ -203,6 +203,12 @@ def build_arlequin_fracture(case, name: str = "arlequin"):
 
     if case.geometry.fixed_x0:
         raise ValueError("material.G0 with method arlequin takes geometry.fixed_edge = 'none' (free edges, tractions)")
+    if case.coupling.x_interface_right is not None:
+        raise ValueError(
+            f"coupling.x_interface_right = {case.coupling.x_interface_right} m (a PD band with FE on both sides) is "
+            "offered by method schwarz only; method arlequin couples FE left of x_interface with PD right of it: "
+            "leave it out"
+        )
     m = assemble_fracture(case)
     free = np.ones(m.mass.size, dtype=bool)
     dt, cfg = case.time.dt, case.arlequin_cfg

@@ -158,6 +158,12 @@ def build_splice_fracture(case, name: str = "splice-symmetric"):
 
     if case.geometry.fixed_x0:
         raise ValueError("material.G0 with method splice takes geometry.fixed_edge = 'none' (free edges, tractions)")
+    if case.coupling.x_interface_right is not None:
+        raise ValueError(
+            f"coupling.x_interface_right = {case.coupling.x_interface_right} m (a PD band with FE on both sides) is "
+            "offered by method schwarz only; method splice couples FE left of x_interface with PD right of it: "
+            "leave it out"
+        )
     m = assemble_fracture(case)
     k = m.tangent()
     dt_c = critical_time_step_cached(m.mass, k, np.ones(m.mass.size, dtype=bool))

@@ -173,6 +173,8 @@ def test_refusals_name_the_field():
         assemble(small("arlequin.overlap_elements=30"))
     with pytest.raises(ValueError, match=r"arlequin.overlap_elements = 3 .* valid: x_interface in about"):
         build_solver("arlequin", reduced_crack("coupling.x_interface=-0.0195"))
+    with pytest.raises(ValueError, match=r"coupling.x_interface_right = 0.01 m .* method schwarz only"):
+        build_solver("arlequin", reduced_crack("coupling.x_interface_right=0.01"))
     assert sp.issparse(assemble(small()).N)
 
 

@@ -202,6 +202,8 @@ def test_breaking_splice_stops_when_damage_reaches_the_interface(tmp_path, capsy
 def test_breaking_splice_refuses_the_nonsymmetric_form():
     with pytest.raises(ValueError, match=r"splice.variant = 'nonsymmetric' with material.G0.*valid: 'symmetric'"):
         build_solver("splice", reduced_crack("splice.variant=nonsymmetric"))
+    with pytest.raises(ValueError, match=r"coupling.x_interface_right = 0.01 m .* method schwarz only"):
+        build_solver("splice", reduced_crack("coupling.x_interface_right=0.01"))
 
 
 def test_breaking_splice_far_rows_are_full_pd_rows_bitwise():
