@@ -47,7 +47,7 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
         choices=methods(),
         default=None,
         help="schwarz (default: an FE and a PD solver coupled), or one solver kind alone on the whole domain "
-        "(fe, pd: the references; arlequin, splice: bars; zone: plates)",
+        "(fe, pd: the references; arlequin, splice: bars and plates, breaking plates too; zone: plates)",
     )
     p.add_argument(
         "--out",
