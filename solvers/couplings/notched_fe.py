@@ -119,6 +119,14 @@ def notched_fe(case, x_end: float, column_weight=None) -> NotchedFE:
     ys = g.y0 + np.arange(nyc + 1) * (g.Ly / nyc)
     for c in case.cracks or []:  # rows on a crack line hold its y exactly
         ys[np.abs(ys - c.y0) < 1e-9 * dxf] = c.y0
+    for k, c in enumerate(case.cracks or []):
+        on_row = c.y0 == c.y1 and np.any(np.abs(ys - c.y0) < 1e-9 * dxf)
+        if min(c.x0, c.x1) <= x_end and not on_row:
+            raise ValueError(
+                f"cracks[{k}] ({c.x0}, {c.y0}) -> ({c.x1}, {c.y1}) reaches the FE part [{g.x0}, {x_end:.6g}] m but "
+                f"does not run along a row of its mesh (y = {g.y0} + j fe.dx, fe.dx = {dxf} m): move "
+                "coupling.x_interface or the crack, or choose fe.dx to put a row on it"
+            )
     lay = SimpleNamespace(xs_c=xs, ys_c=ys, crack_rows=_crack_rows(case, ys, x_end + 1e-9 * dxf))
     mesh0 = fem.MeshQuad.init_tensor(xs, ys)
     p, t, split = _split_coarse(case, mesh0.p, mesh0.t, lay)
