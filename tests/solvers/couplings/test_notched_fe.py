@@ -26,7 +26,8 @@ def test_interpolation_reproduces_linear_fields_and_reads_the_copy_on_its_side()
     jump[fe.split[:, 1], 0] = -1.0  # the lower copies on y = 0
     ux = (N @ jump.ravel())[0::2]
     beside = np.abs(pts[:, 1]) < case.fe.dx
-    assert np.all(ux[beside & (pts[:, 1] > 0)] == 1.0) and np.all(ux[beside & (pts[:, 1] < 0)] == -1.0)
+    assert np.abs(ux[beside & (pts[:, 1] > 0)] - 1.0).max() < 1e-15
+    assert np.abs(ux[beside & (pts[:, 1] < 0)] + 1.0).max() < 1e-15
 
 
 def test_tractions_masses_and_a_crack_off_the_rows():
