@@ -167,8 +167,8 @@ def assemble_fracture(case) -> ArlequinFractureModel:
 
 
 def _element_span(xc: np.ndarray, case) -> tuple[np.ndarray, np.ndarray]:
-    """The x-extent (m) of the FE elements of centroid x ``xc`` on the columns x0 + k fe.dx (the last one may be
-    narrower: it ends at the band's end, a column too)."""
+    """The x-extent (m) of the FE elements of centroid x ``xc`` on the columns x0 + k fe.dx (the band's end x_hi is
+    one of them, so every element is a whole column)."""
     g, h = case.geometry, case.fe.dx
     k = np.floor((xc - g.x0) / h).astype(np.int64)
     return g.x0 + k * h, g.x0 + (k + 1) * h

@@ -11,7 +11,8 @@ from pdfe.solvers.plate.fracture_case import plate_grid
 
 def test_interpolation_reproduces_linear_fields_and_reads_the_copy_on_its_side():
     """u linear in x, y (two components) is interpolated exactly at every PD cell centre of the FE part; a field that
-    jumps across the notch (u_x = -1 below it and on the lower copies, +1 elsewhere) is read as +1 above and -1 below it."""
+    jumps across the notch (u_x = -1 below it and on the lower copies, +1 elsewhere) is read as +1 above it, -1
+    below."""
     case = reduced_crack()
     fe = notched_fe(case, -0.01)
     assert fe.split.shape[0] == int(round((-0.01 + 0.02) / case.fe.dx)) + 1  # every notch node, the right edge's too
