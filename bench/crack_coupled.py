@@ -7,6 +7,8 @@
     python bench/crack_coupled.py --png docs/figures/fracture-coupled      # damage of both runs at t_end
     python bench/crack_coupled.py --steps 15                # per-step costs only (chunks of 20 steps, medians)
     python bench/crack_coupled.py --bonds                   # the broken-bond sets of full PD and the coupled run
+    python bench/crack_coupled.py --methods pd inproc arlequin splice   # the monolithic Arlequin and Splice too
+    python bench/crack_coupled.py --kappa 1e6 5e6 2e7 4e7 1e8           # the breaking Arlequin's penalty study
 
 Prints the load average, the sizes (PD nodes and bonds against the full plate's, FE nodes, the junction's x_a and
 critical step), per method the loop time (median and all rounds: ``metrics.loop_seconds``, the time stepping with
@@ -28,7 +30,13 @@ import numpy as np
 import pdfe
 from pdfe.cases import load_case
 
-METHODS = {"pd": ("pd", None), "zmq": ("schwarz", None), "inproc": ("schwarz", {"solvers": "inproc"})}
+METHODS = {
+    "pd": ("pd", None),
+    "zmq": ("schwarz", None),
+    "inproc": ("schwarz", {"solvers": "inproc"}),
+    "arlequin": ("arlequin", None),
+    "splice": ("splice", None),
+}
 SHOWN = [
     ("crack_initiation_time", 1e6, "us"),
     ("crack_tip_speed", 1.0, "m/s"),
@@ -70,6 +78,32 @@ def sizes(case) -> None:
         f"{j.n_fine / (j.n_fine + j.n_coarse):.1%}; critical step "
         f"{j.critical_time_step:.4g} s (dt = {case.time.dt:.3g} s, {case.time.dt / j.critical_time_step:.1%})"
     )
+
+
+def monolithic_sizes(case, keys: list[str]) -> None:
+    """The breaking Arlequin and Splice plates' sizes and critical steps (docs/fracture.md, section 10)."""
+    from pdfe.solvers.integrators.dt_cache import critical_time_step_cached
+    from pdfe.solvers.plate.factory import plate_grid
+
+    n_full, nb_full = plate_grid(case).shape[0], _full_bonds(case)
+    for k in keys:
+        if k == "arlequin":
+            from pdfe.solvers.couplings.plate_arlequin_fracture import assemble_fracture
+
+            m = assemble_fracture(case)
+            where = f"band [{m.x_lo * 1e3:.3f}, {m.x_hi * 1e3:.3f}] mm, kappa {m.kappa_node:.3g} N/m"
+        elif k == "splice":
+            from pdfe.solvers.couplings.plate_splice_fracture import assemble_fracture
+
+            m = assemble_fracture(case)
+            where = f"x_I = {m.x_I * 1e3:.3f} mm, {m.n_virtual} virtual points"
+        else:
+            continue
+        dt_c = critical_time_step_cached(m.mass, m.tangent(), np.ones(m.mass.size, dtype=bool))
+        print(
+            f"{k}: {where}; PD {m.n_pd} nodes ({m.n_pd / n_full:.1%}), {m.bonds.n} bonds ({m.bonds.n / nb_full:.1%}); "
+            f"FE {m.n_fe} nodes; critical step {dt_c:.4g} s (dt at {case.time.dt / dt_c:.1%})"
+        )
 
 
 def _full_bonds(case) -> int:
@@ -119,10 +153,11 @@ def timing(case, rounds: int, keys: list[str]) -> dict:
     return last
 
 
-def step_costs(case, chunks: int, steps: int = 20) -> None:
+def step_costs(case, chunks: int, steps: int = 20, monolithic: tuple[str, ...] = ()) -> None:
     """Wall time per step (ms) of full PD (``step`` + ``commit``) and of the coupled pair in process (the direct data
     path's loop, ``exchange_steps`` of both solvers), chunks of ``steps`` steps alternated, medians over ``chunks``:
-    the per-step cost without warm-up and less exposed to the other jobs on the machine than whole runs."""
+    the per-step cost without warm-up and less exposed to the other jobs on the machine than whole runs.
+    ``monolithic``: methods ("arlequin", "splice") whose single solver is timed alongside, in the same alternation."""
     import time
 
     from pdfe.coupling_manager.plate_coupling import coincident_pairs
@@ -135,6 +170,8 @@ def step_costs(case, chunks: int, steps: int = 20) -> None:
     w_fe = coincident_pairs(pi.layer_x("zone_force"), fi.layer_x("zone_force_in"), 1e-9)
     w_pd = coincident_pairs(fi.layer_x("zone_force"), pi.layer_x("zone_force_in"), 1e-9)
     t_full, t_pair, t_pd = [], [], []
+    mono = {k: build_solver(k, case) for k in monolithic}
+    t_mono: dict[str, list[float]] = {k: [] for k in mono}
     n = 0
     for _ in range(chunks):
         t0 = time.perf_counter()
@@ -142,6 +179,12 @@ def step_costs(case, chunks: int, steps: int = 20) -> None:
             full.step()
             full.commit()
         t_full.append((time.perf_counter() - t0) / steps)
+        for k, sv in mono.items():
+            t0 = time.perf_counter()
+            for _ in range(steps):
+                sv.step()
+                sv.commit()
+            t_mono[k].append((time.perf_counter() - t0) / steps)
         t0 = time.perf_counter()
         run_pair(
             exchange_steps(fe, "zone_force", "zone_force_in", w_fe, n, steps),
@@ -162,6 +205,9 @@ def step_costs(case, chunks: int, steps: int = 20) -> None:
         f"(ratio {ms / mf:.3f}); bonds {pd.rows.n_bonds} / {full.rows.n_bonds} = "
         f"{pd.rows.n_bonds / full.rows.n_bonds:.3f}"
     )
+    for k, sv in mono.items():
+        mk = statistics.median(t_mono[k]) * 1e3
+        print(f"  {k}: {mk:.2f} ms per step (ratio to full PD {mk / mf:.3f}); bonds {sv.rows.n_bonds}")
 
 
 def side_by_side(results: dict) -> None:
@@ -208,6 +254,44 @@ def plots(results: dict, case, stem: str) -> None:
     os.makedirs(os.path.dirname(out) or ".", exist_ok=True)
     fig.savefig(out, dpi=90)
     print(f"wrote {out}")
+
+
+def kappa_study(case_args: list[str], kappas: list[float]) -> None:
+    """The breaking Arlequin plate at each penalty ``kappas`` (N/m per coupled PD point) against full PD: the crack
+    targets and the blend's critical step (a kappa above the stable one is refused: its message is shown)."""
+    base = load_case("crack_branching", case_args)
+    ref = run(base, "pd").metrics
+    print(
+        f"\nArlequin kappa study (full PD branches at {ref['crack_branching_time'] * 1e6:.2f} us, x = "
+        f"{ref['crack_branching_x'] * 1e3:.2f} mm, {ref['broken_bonds']:.0f} bonds broken):"
+    )
+    print(
+        f"{'kappa N/m':>10s} {'status':>12s} {'dt_crit ns':>10s} {'tip diff mm':>11s} {'branch us':>9s} "
+        f"{'branch x mm':>11s} {'bonds':>6s} {'apart':>6s} {'differ':>6s} {'E/(G0 h l)':>10s}"
+    )
+    from pdfe.solvers.couplings.plate_arlequin_fracture import assemble_fracture
+    from pdfe.solvers.integrators.dt_cache import critical_time_step_cached
+
+    nan = float("nan")
+    model = assemble_fracture(base)
+    free = np.ones(model.mass.size, dtype=bool)
+    for k in kappas:
+        case = load_case("crack_branching", case_args + [f"arlequin.kappa={k}"])
+        dt_c = critical_time_step_cached(model.mass, model.tangent(k), free)
+        try:
+            m = run(case, "arlequin").metrics
+        except pdfe.RunFailed as err:
+            m = err.result.metrics
+        except Exception as err:  # noqa: BLE001 - a refused kappa: its message is the result
+            print(f"{k:10.3g} refused (dt_crit {dt_c * 1e9:.2f} ns): {err}")
+            continue
+        print(
+            f"{k:10.3g} {m['status']:>12s} {dt_c * 1e9:10.2f} "
+            f"{m.get('crack_tip_difference_max', nan) * 1e3:11.3f} {m.get('crack_branching_time', nan) * 1e6:9.2f} "
+            f"{m.get('crack_branching_x', nan) * 1e3:11.2f} {m.get('broken_bonds', nan):6.0f} "
+            f"{m.get('cracked_nodes_apart_share', nan):6.3f} {m.get('cracked_nodes_differing_share', nan):6.3f} "
+            f"{m.get('fracture_energy_nominal_over_G0_length', nan):10.3f}"
+        )
 
 
 def study(case_args: list[str], positions: list[float]) -> None:
@@ -293,17 +377,22 @@ def main() -> None:
     ap.add_argument("--png", default=None, help="path stem of a damage plot of full PD and the coupled run")
     ap.add_argument("--steps", type=int, default=0, metavar="CHUNKS", help="per-step costs over this many chunks only")
     ap.add_argument("--bonds", action="store_true", help="compare the broken-bond sets (in process) only")
+    ap.add_argument("--kappa", type=float, nargs="+", default=None, help="the breaking Arlequin's kappa study (N/m)")
     args = ap.parse_args()
     numba = __import__("importlib").util.find_spec("numba") is not None
     threads = __import__("numba").config.NUMBA_NUM_THREADS if numba else "no numba"
     print(f"load average: {os.getloadavg()[0]:.2f}; numba threads: {threads}; cores: {os.cpu_count()}")
     case = load_case("crack_branching", args.overrides)
     sizes(case)
+    monolithic_sizes(case, args.methods)
     if args.x_interface:
         study(args.overrides, args.x_interface)
         return
+    if args.kappa:
+        kappa_study(args.overrides, args.kappa)
+        return
     if args.steps:
-        step_costs(case, args.steps)
+        step_costs(case, args.steps, monolithic=tuple(k for k in args.methods if k in ("arlequin", "splice")))
         return
     if args.bonds:
         bond_sets(case)

@@ -266,8 +266,9 @@ def build_plate_arlequin(case, role: str = "reference"):
 
     if case.fracture:
         raise ValueError(
-            f"case {case.name!r} breaks bonds (material.G0): method arlequin couples the linearised elastic plate "
-            "only; run 'pd' or 'schwarz' (the graded fracture junction)"
+            f"case {case.name!r} breaks bonds (material.G0): its arlequin plate is "
+            "solvers.couplings.plate_arlequin_fracture "
+            "(build it with build_solver('arlequin', case))"
         )
     model = assemble(case)
     x = model.x

@@ -211,8 +211,9 @@ def build_plate_splice(case, role: str = "reference"):
 
     if case.fracture:
         raise ValueError(
-            f"case {case.name!r} breaks bonds (material.G0): method splice couples the linearised elastic plate "
-            "only; run 'pd' or 'schwarz' (the graded fracture junction)"
+            f"case {case.name!r} breaks bonds (material.G0): its splice plate is "
+            "solvers.couplings.plate_splice_fracture "
+            "(build it with build_solver('splice', case))"
         )
     m = assemble(case)
     x = m.x

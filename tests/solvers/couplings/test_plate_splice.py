@@ -8,31 +8,27 @@ import math
 import numpy as np
 import pytest
 import scipy.sparse.linalg as spla
+from plate_coupling_cases import (
+    DT,
+    TRANSIT,
+    bump,
+    crack_against_full_pd,
+    energy_balance,
+    far_forces_and_full_pd,
+    reduced_crack,
+    resumed_and_uninterrupted,
+    small,
+    stop_at_the_zone,
+)
 
-from pdfe.cases import load_case
+from pdfe.cli import EXIT_RUN_FAILED
 from pdfe.reproduction.plate_experiments import modified_energy
 from pdfe.reproduction.schwarz_spectra import discrete_growth_rate, growth_rate
 from pdfe.solvers.couplings.plate_splice import assemble
+from pdfe.solvers.couplings.plate_splice_fracture import assemble_fracture
 from pdfe.solvers.integrators.central_difference import CentralDifferenceSolver
+from pdfe.solvers.plate.pmb import NO_FAIL
 from pdfe.solvers.registry import build_solver
-
-DT = 1e-6
-TRANSIT = 0.04 / math.sqrt(1e9 / (7800 * (1 - 1 / 9)))
-
-
-def small(*extra, periodic=True, Lx=0.04, Ly=0.02, x_I=0.02):
-    """The small plate (periodic in y: plate_wave's drive; else plate_point_source's free edges)."""
-    common = [f"geometry.Lx={Lx}", f"geometry.Ly={Ly}", f"coupling.x_interface={x_I}"]
-    if periodic:
-        return load_case("plate_wave", common + list(extra))
-    src = [f"loading.source.xc={0.75 * Lx}", f"loading.source.yc={0.5 * Ly}", "metrics.edge_exclusion=0.002"]
-    return load_case("plate_point_source", common + src + list(extra))
-
-
-def _bump(x):
-    """u_x = 1e-6 m exp(-r^2 / (3 mm)^2) about (0.03, 0.01) m."""
-    r2 = (x[:, 0] - 0.03) ** 2 + (x[:, 1] - 0.01) ** 2
-    return np.column_stack([1e-6 * np.exp(-r2 / 0.003**2), 0 * x[:, 0]]).ravel()
 
 
 def _free(m):
@@ -156,7 +152,7 @@ def test_symmetric_form_conserves_energy_over_100_transits(dx_fe):
         stiffness=m.stiffness,
         dt=DT,
         fixed=m.fixed_dofs,
-        u0=_bump(m.x),
+        u0=bump(m.x),
         dt_critical=math.inf,
     )
     h0 = modified_energy(s, DT)
@@ -174,3 +170,57 @@ def test_refusals_name_the_field():
         assemble(small("coupling.x_interface=0.003"))
     with pytest.raises(ValueError, match=r"splice.variant"):
         small("splice.variant=both")
+
+
+# -- breaking bonds (material.G0): solvers/couplings/plate_splice_fracture.py -----------------------------------------
+def test_breaking_splice_against_full_pd_on_the_reduced_crack_plate():
+    """SPEC "Fracture" targets on the reduced plate (x_I = -10 mm, the symmetric splice): the tip within one delta of
+    full PD's at every 0.5 us sample (measured: equal at every sample), initiation and branching at the same sample,
+    the bonds broken by the load within 3 % (2,401 against 2,419), no cracked node farther than delta from full PD's."""
+    m, ev, ref, case = crack_against_full_pd("splice")
+    assert m["status"] == "ok" and m["coupling_zone"] == pytest.approx([-0.011, -0.009], abs=1e-12)
+    assert m["crack_branching_time"] == ev["branching"] and m["broken_bonds"] == ev["broken"]
+    assert m["crack_tip_difference_max"] <= case.delta
+    assert ev["initiation"] == ref["initiation"]
+    assert abs(ev["branching"] - ref["branching"]) <= 1e-6
+    assert abs(ev["broken"] / ref["broken"] - 1) < 0.03
+    assert m["cracked_nodes_apart_share"] == 0.0
+
+
+def test_breaking_splice_stops_when_damage_reaches_the_interface(tmp_path, capsys):
+    """x_I = -1 mm: the crack's first damage lies within schwarz.damage_margin of the zone (x_I - delta, x_I + delta):
+    exit 3, status damage_at_interface naming time, position and distance, every committed step kept."""
+    code, metrics, res, case = stop_at_the_zone("splice", tmp_path, capsys)
+    assert code == EXIT_RUN_FAILED and metrics["status"] == "damage_at_interface"
+    msg = metrics["error"]
+    assert "damage at t = " in msg and " s at (" in msg and "m from the coupling zone" in msg and "damage_margin" in msg
+    last = metrics["last_committed_step"]
+    assert 0 < last < case.n_steps and res["t"][-1] == pytest.approx(last * case.time.dt)
+    assert res["crack_tip_t"][-1] == pytest.approx(last * case.time.dt)
+
+
+def test_breaking_splice_refuses_the_nonsymmetric_form():
+    with pytest.raises(ValueError, match=r"splice.variant = 'nonsymmetric' with material.G0.*valid: 'symmetric'"):
+        build_solver("splice", reduced_crack("splice.variant=nonsymmetric"))
+    with pytest.raises(ValueError, match=r"coupling.x_interface_right = 0.01 m .* method schwarz only"):
+        build_solver("splice", reduced_crack("coupling.x_interface_right=0.01"))
+
+
+def test_breaking_splice_far_rows_are_full_pd_rows_bitwise():
+    """Beyond the coupling region a PD node's bonds are full PD's, in the same order: its force is full PD's bitwise."""
+    f, fr = far_forces_and_full_pd("splice", beyond=-0.009 + 3.5e-3)
+    assert f.shape[0] > 2000 and np.array_equal(f, fr)
+
+
+def test_breaking_splice_resumes_bitwise_closes_the_energy_balance_and_keeps_virtual_bonds_intact():
+    """export_state at step 40 (the crack running), import_state into a fresh solver: 40 more steps bitwise equal.
+    Step tractions: work = kinetic + strain (bonds, FE) + nominal fracture energy to 1e-3 (measured -3e-6 after 120
+    steps). Every bond to a virtual point (the FE field) is no-fail and none breaks."""
+    a, b = resumed_and_uninterrupted("splice")
+    assert np.array_equal(a.fields()["u"], b.fields()["u"]) and np.array_equal(a.broken(), b.broken())
+    assert a.fracture_energies()["broken_bonds"] > 100
+    assert energy_balance(a) == pytest.approx(1.0, abs=1e-3)
+    m = assemble_fracture(reduced_crack())
+    virtual = m.bonds.i < m.n_virtual
+    assert np.all(m.states[virtual] & NO_FAIL)
+    assert not np.any(a.broken() & ~a._notch & virtual)
