@@ -184,7 +184,7 @@ def main() -> None:
     }
     step_bytes = sum(a.nbytes for a in arrays.values())
     per_node = r.fptr.nbytes + r.bptr.nbytes + 3 * 8 * r.n_nodes + p.x.nbytes
-    held = step_bytes + s.bond_weight.nbytes + s._notch.nbytes + s._no_fail.nbytes
+    held = step_bytes + s.bond_weight.nbytes + s.notched_mask.nbytes + s._no_fail.nbytes
     print(
         f"memory per bond: the step's arrays {step_bytes / nb:.1f} B ("
         + ", ".join(f"{k} {a.nbytes / nb:.1f}" for k, a in arrays.items())

@@ -254,7 +254,7 @@ def _broken_bonds(solver, x: np.ndarray, case) -> set[tuple[int, ...]]:
     coupling zone (x > x_I + delta)."""
     rows = solver.rows
     i, j = rows.i(), rows.j
-    broken = solver.broken() & ~solver._notch
+    broken = solver.broken() & ~solver.notched_mask
     beyond = case.coupling.x_interface + case.delta
     keep = broken & (x[i, 0] > beyond) & (x[j, 0] > beyond)
     ij = np.rint((x - np.asarray(case.geometry.origin)) / case.pd.dx - 0.5).astype(np.int64)

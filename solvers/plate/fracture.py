@@ -58,6 +58,7 @@ class FractureSolver(ExplicitForceSolver):
         self._st_tr = self._st_c.copy()
         self.bond_weight = np.asarray(bond_weight, dtype=float)
         self._notch = (self._st_c & BROKEN) != 0  # broken at t = 0: the pre-notch
+        self._notch.flags.writeable = False  # handed out as notched_mask
         self.notched = int(np.count_nonzero(self._notch))
         self._weight_sum = None  # beta V summed over every node's bonds (m^3), on first use
         self._diss_c = self._diss_tr = 0.0
@@ -173,6 +174,12 @@ class FractureSolver(ExplicitForceSolver):
         """Boolean mask [nb] of the committed broken bonds (PlateBonds order; pre-notch bonds included)."""
         return (self._st_c & BROKEN) != 0
 
+    @property
+    def notched_mask(self) -> np.ndarray:
+        """Boolean mask [nb] of the pre-notch bonds (PlateBonds order): those broken at construction, before any
+        load. Read-only and fixed for the solver's life; ``broken() & ~notched_mask`` are the bonds the load broke."""
+        return self._notch
+
     def damage(self) -> np.ndarray:
         """phi (-) per node of the committed state, weights beta V (:func:`pdfe.solvers.plate.cracks.damage`),
         computed as (weight of the broken bonds) / (weight of all bonds): a sum over the broken bonds only."""
@@ -195,7 +202,7 @@ class FractureSolver(ExplicitForceSolver):
         """sum over bonds broken by the load of w l s0^2 / 2 (J): their energy at exactly s = s0 (the
         continuum's count, without the overshoot of the step they broke in)."""
         s0 = self.pmb.s0 if s0 is None else s0
-        by_load = self.broken() & ~self._notch
+        by_load = self.broken() & ~self.notched_mask
         return float(np.sum(0.5 * self.rows.weight[by_load] * self.rows.length[by_load]) * s0 * s0)
 
     def fracture_history(self, first_row: int = 0) -> dict[str, np.ndarray]:

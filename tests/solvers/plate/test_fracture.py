@@ -182,6 +182,7 @@ def test_prenotch_breaks_the_crossing_bonds_and_damage_is_the_geometry_s():
     x_cross = x[i, 0] + (0.0 - yi) / np.where(across, yj - yi, 1.0) * (x[j, 0] - x[i, 0])
     want = across & (x_cross <= 1e-12)
     assert np.array_equal(s.broken(), want) and s.notched == int(want.sum())
+    assert np.array_equal(s.notched_mask, want) and not s.notched_mask.flags.writeable
     phi = s.damage()
     off, beta = neighbour_offsets(m)
     for k in (1, 2, 3, 4):
