@@ -4,7 +4,7 @@ step, the partitioned pair's energy, full PD inside the band."""
 
 import numpy as np
 import pytest
-from test_fracture_junction import REDUCED, _patch_residual
+from test_fracture_junction import REDUCED, _assert_patch_test, _pair_energy_drifts, _side_and_full_forces
 
 from pdfe.cases import load_case
 from pdfe.solvers.couplings.fracture_junction import build_fracture_junction, fracture_layout, fracture_sides
@@ -82,14 +82,7 @@ def test_band_mass_tractions_symmetry(junction):
 def test_band_patch_test(cracked):
     """Uniform strain: no force away from the free edges (and the notch) across both zones; exact with the
     lattice's long-wave tensor in FE, within the graded material's 5.5e-3 with plane stress."""
-    from pdfe.solvers.couplings.plate_junction import lattice_D
-
-    c = band() if cracked else band("cracks=[]")
-    D = lattice_D(c.material.E, c.geometry.h, c.pd.dx, c.pd.horizon_factor)
-    exact, standard = build_fracture_junction(c, D), build_fracture_junction(c)
-    for eps in (np.array([[1e-4, 0], [0, 0]]), np.array([[0, 0], [0, 1e-4]]), np.array([[0, 1e-4], [1e-4, 0]])):
-        assert _patch_residual(exact, c, eps, cracked)[0] < 1e-13
-        assert 1e-4 < _patch_residual(standard, c, eps, cracked)[0] < 1e-2
+    _assert_patch_test(band() if cracked else band("cracks=[]"), cracked)
 
 
 def test_band_critical_step_is_the_one_sided_junctions(junction):
@@ -109,66 +102,16 @@ def test_band_critical_step_is_the_one_sided_junctions(junction):
 
 def test_band_pd_side_equals_full_pd_inside_the_band():
     """The band's PD force on nodes farther than delta + dx from both zones is the full-PD plate's, bitwise."""
-    from pdfe.solvers.registry import build_solver
-
     c = band()
-    full = build_solver("pd", c, "reference")
-    side = build_solver("pd", c, "schwarz")
-    rng = np.random.default_rng(5)
-    u_full = rng.normal(scale=1e-7, size=full.x.size)
-    pos = {tuple(p): k for k, p in enumerate(np.round(full.x / c.pd.dx, 6))}
-    idx = np.array([pos.get(tuple(p), -1) for p in np.round(side.x / c.pd.dx, 6)])
-    fine = idx >= 0
-    u = np.zeros(side.x.size)
-    u[dofs_of(np.flatnonzero(fine))] = u_full[dofs_of(idx[fine])]
-    f_side, f_full = side.pmb_force(u).reshape(-1, 2), full.pmb_force(u_full).reshape(-1, 2)
+    x, fine, f_side, f_full = _side_and_full_forces(c, 5)
     m = c.delta + c.pd.dx
-    far = fine & (side.x[:, 0] > c.coupling.x_interface + m) & (side.x[:, 0] < c.coupling.x_interface_right - m)
+    far = fine & (x[:, 0] > c.coupling.x_interface + m) & (x[:, 0] < c.coupling.x_interface_right - m)
     assert far.sum() > 500
-    assert np.array_equal(f_side[far], f_full[idx[far]])
+    assert np.array_equal(f_side[far], f_full[far])
 
 
 def test_band_pair_conserves_the_discrete_energy():
     """G0 very large, no notch: the partitioned band (FE, PD, FE; two shared columns) conserves velocity Verlet's
     invariant up to the PMB law's nonlinearity (as the one-sided junction: it scales with the load)."""
-    from pdfe.coupling_manager.plate_coupling import coincident_pairs
-    from pdfe.protocols.transport.peer import exchange_steps, run_pair
-    from pdfe.solvers.registry import build_solver
-
-    drift = []
-    for sigma in (4e6, 4e5):
-        c = band(
-            "cracks=[]",
-            "material.G0=1e12",
-            "geometry.Lx=0.02",
-            "geometry.Ly=0.008",
-            "geometry.origin=[-0.01,-0.004]",
-            "coupling.x_interface=-0.004",
-            "coupling.x_interface_right=0.003",
-            f"loading.tractions=[{{edge='top',sigma={sigma}}}]",
-        )
-        fe, pd = build_solver("fe", c, "schwarz"), build_solver("pd", c, "schwarz")
-        fi, pi = fe.describe(), pd.describe()
-        w_fe = coincident_pairs(pi.layer_x("zone_force"), fi.layer_x("zone_force_in"), 1e-9)
-        w_pd = coincident_pairs(fi.layer_x("zone_force"), pi.layer_x("zone_force_in"), 1e-9)
-        dt = c.time.dt
-        sides = fracture_sides(build_fracture_junction(c))
-
-        def invariant(solvers, sides, dt):
-            h = 0.0
-            for s, part in zip(solvers, sides):
-                a = s.fields()["a"].ravel()
-                h += s.energies()["total"] - s.load.force @ s.u - dt * dt / 8 * a @ (part.kinetic_mass * a)
-            return h
-
-        h, e = [invariant((fe, pd), sides, dt)], []
-        for k in range(0, 400, 20):
-            run_pair(
-                exchange_steps(fe, "zone_force", "zone_force_in", w_fe, k, 20),
-                exchange_steps(pd, "zone_force", "zone_force_in", w_pd, k, 20),
-            )
-            h.append(invariant((fe, pd), sides, dt))
-            e.append(fe.energies()["total"] + pd.energies()["total"])
-        assert max(e) > 0
-        drift.append(np.abs(np.array(h) - h[0]).max() / max(e))
+    drift = _pair_energy_drifts(band, "coupling.x_interface_right=0.003")
     assert drift[0] < 1e-7 and drift[1] < 0.2 * drift[0]

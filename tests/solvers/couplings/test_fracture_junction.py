@@ -108,18 +108,95 @@ def _patch_residual(j, c, eps, away_from_notch: bool) -> tuple[float, float]:
     return float(np.abs(f[inner]).max() / np.abs(f).max()), float(np.abs(f).max())
 
 
-@pytest.mark.parametrize("cracked", [False, True])
-def test_patch_test_uniform_strain_passes_the_zone(cracked):
-    """Uniform strain gives no force on any node away from the free edges (and from the notch): exact when FE has
-    the lattice's long-wave tensor; with plane stress the zone grades between two tensors 3 % apart."""
+def _assert_patch_test(c, cracked: bool) -> None:
+    """Three uniform strains (1e-4) on case ``c``'s junction: residual < 1e-13 of the largest force with FE on the
+    lattice's long-wave tensor, between 1e-4 and 1e-2 with plane stress (away from the notch when ``cracked``)."""
     from pdfe.solvers.couplings.plate_junction import lattice_D
 
-    c = reduced() if cracked else reduced("cracks=[]")
     D = lattice_D(c.material.E, c.geometry.h, c.pd.dx, c.pd.horizon_factor)
     exact, standard = build_fracture_junction(c, D), build_fracture_junction(c)
     for eps in (np.array([[1e-4, 0], [0, 0]]), np.array([[0, 0], [0, 1e-4]]), np.array([[0, 1e-4], [1e-4, 0]])):
         assert _patch_residual(exact, c, eps, cracked)[0] < 1e-13
         assert 1e-4 < _patch_residual(standard, c, eps, cracked)[0] < 1e-2
+
+
+def _side_and_full_forces(c, seed: int):
+    """The PD side's PMB force and the full-PD plate's on case ``c`` at one random displacement (normal, 1e-7 m,
+    ``seed``) of the full plate, copied to the side's nodes on the full lattice: (side nodes x [n, 2] (m), mask of
+    those on the full lattice, side force [n, 2] (N), full force at the same nodes [n, 2] (N); rows off the mask
+    mean nothing)."""
+    from pdfe.solvers.registry import build_solver
+
+    full = build_solver("pd", c, "reference")
+    side = build_solver("pd", c, "schwarz")
+    u_full = np.random.default_rng(seed).normal(scale=1e-7, size=full.x.size)
+    pos = {tuple(p): k for k, p in enumerate(np.round(full.x / c.pd.dx, 6))}
+    idx = np.array([pos.get(tuple(p), -1) for p in np.round(side.x / c.pd.dx, 6)])
+    fine = idx >= 0
+    u = np.zeros(side.x.size)
+    u[dofs_of(np.flatnonzero(fine))] = u_full[dofs_of(idx[fine])]
+    f_side, f_full = side.pmb_force(u).reshape(-1, 2), full.pmb_force(u_full).reshape(-1, 2)
+    return side.x, fine, f_side, f_full[idx]
+
+
+#: the pair-energy plate: 20 x 8 mm, no notch, G0 very large (nothing breaks), x_I = -4 mm
+ELASTIC = [
+    "cracks=[]",
+    "material.G0=1e12",
+    "geometry.Lx=0.02",
+    "geometry.Ly=0.008",
+    "geometry.origin=[-0.01,-0.004]",
+    "coupling.x_interface=-0.004",
+]
+
+
+def _pair_energy_drifts(make_case, *extra: str) -> list[float]:
+    """:func:`_pair_energy_drift` of ``make_case(*ELASTIC, *extra, top traction)`` at 4 and 0.4 MPa."""
+    return [
+        _pair_energy_drift(make_case(*ELASTIC, *extra, f"loading.tractions=[{{edge='top',sigma={sigma}}}]"))
+        for sigma in (4e6, 4e5)
+    ]
+
+
+def _pair_energy_drift(c) -> float:
+    """The partitioned pair of case ``c`` (FE and PD sides exchanging zone forces, 400 steps in chunks of 20):
+    max |H - H0| over the chunks' ends relative to the largest energy, H = K + U - W - dt^2/8 a.M a summed over
+    the sides (velocity Verlet's invariant, exact for a linear law)."""
+    from pdfe.coupling_manager.plate_coupling import coincident_pairs
+    from pdfe.protocols.transport.peer import exchange_steps, run_pair
+    from pdfe.solvers.registry import build_solver
+
+    fe, pd = build_solver("fe", c, "schwarz"), build_solver("pd", c, "schwarz")
+    fi, pi = fe.describe(), pd.describe()
+    w_fe = coincident_pairs(pi.layer_x("zone_force"), fi.layer_x("zone_force_in"), 1e-9)
+    w_pd = coincident_pairs(fi.layer_x("zone_force"), pi.layer_x("zone_force_in"), 1e-9)
+    dt = c.time.dt
+    sides = fracture_sides(build_fracture_junction(c))
+
+    def invariant():
+        h = 0.0
+        for s, part in zip((fe, pd), sides):
+            a = s.fields()["a"].ravel()
+            h += s.energies()["total"] - s.load.force @ s.u - dt * dt / 8 * a @ (part.kinetic_mass * a)
+        return h
+
+    h, e = [invariant()], []
+    for k in range(0, 400, 20):
+        run_pair(
+            exchange_steps(fe, "zone_force", "zone_force_in", w_fe, k, 20),
+            exchange_steps(pd, "zone_force", "zone_force_in", w_pd, k, 20),
+        )
+        h.append(invariant())
+        e.append(fe.energies()["total"] + pd.energies()["total"])
+    assert max(e) > 0
+    return float(np.abs(np.array(h) - h[0]).max() / max(e))
+
+
+@pytest.mark.parametrize("cracked", [False, True])
+def test_patch_test_uniform_strain_passes_the_zone(cracked):
+    """Uniform strain gives no force on any node away from the free edges (and from the notch): exact when FE has
+    the lattice's long-wave tensor; with plane stress the zone grades between two tensors 3 % apart."""
+    _assert_patch_test(reduced() if cracked else reduced("cracks=[]"), cracked)
 
 
 def test_critical_step_limits_the_zone_length():
@@ -152,65 +229,16 @@ def test_sides_partition_the_operator(junction):
 
 def test_pd_side_equals_full_pd_far_from_the_zone():
     """The PD side's force on nodes beyond x_I + delta + dx is the full-PD plate's, bitwise, for any displacement."""
-    from pdfe.solvers.registry import build_solver
-
     c = reduced()
-    full = build_solver("pd", c, "reference")
-    side = build_solver("pd", c, "schwarz")
-    rng = np.random.default_rng(3)
-    u_full = rng.normal(scale=1e-7, size=full.x.size)
-    x = side.x
-    pos = {tuple(p): k for k, p in enumerate(np.round(full.x / c.pd.dx, 6))}
-    idx = np.array([pos.get(tuple(p), -1) for p in np.round(x / c.pd.dx, 6)])
-    fine = idx >= 0
-    u = np.zeros(side.x.size)
-    u[dofs_of(np.flatnonzero(fine))] = u_full[dofs_of(idx[fine])]
-    f_side, f_full = side.pmb_force(u).reshape(-1, 2), full.pmb_force(u_full).reshape(-1, 2)
+    x, fine, f_side, f_full = _side_and_full_forces(c, 3)
     far = fine & (x[:, 0] > c.coupling.x_interface + c.delta + c.pd.dx)
     assert far.sum() > 1000
-    assert np.array_equal(f_side[far], f_full[idx[far]])
+    assert np.array_equal(f_side[far], f_full[far])
 
 
 def test_discrete_energy_of_the_elastic_coupled_plate_is_conserved():
     """G0 very large, no notch, the step traction: the partitioned pair conserves velocity Verlet's invariant
     K + U - W - dt^2/8 a.M a (exact for a linear law) up to the PMB law's geometric nonlinearity, which scales
     with the load (a 20 x 8 mm plate, 400 steps: 1.3e-9 of the energy at 4 MPa, 1.3e-10 at 0.4 MPa)."""
-    from pdfe.coupling_manager.plate_coupling import coincident_pairs
-    from pdfe.protocols.transport.peer import exchange_steps, run_pair
-    from pdfe.solvers.registry import build_solver
-
-    drift = []
-    for sigma in (4e6, 4e5):
-        c = reduced(
-            "cracks=[]",
-            "material.G0=1e12",
-            "geometry.Lx=0.02",
-            "geometry.Ly=0.008",
-            "geometry.origin=[-0.01,-0.004]",
-            "coupling.x_interface=-0.004",
-            f"loading.tractions=[{{edge='top',sigma={sigma}}}]",
-        )
-        fe, pd = build_solver("fe", c, "schwarz"), build_solver("pd", c, "schwarz")
-        fi, pi = fe.describe(), pd.describe()
-        w_fe = coincident_pairs(pi.layer_x("zone_force"), fi.layer_x("zone_force_in"), 1e-9)
-        w_pd = coincident_pairs(fi.layer_x("zone_force"), pi.layer_x("zone_force_in"), 1e-9)
-        dt = c.time.dt
-        sides = fracture_sides(build_fracture_junction(c))
-
-        def invariant(solvers, sides, dt):
-            h = 0.0
-            for s, part in zip(solvers, sides):
-                a = s.fields()["a"].ravel()
-                h += s.energies()["total"] - s.load.force @ s.u - dt * dt / 8 * a @ (part.kinetic_mass * a)
-            return h
-
-        h, e = [invariant((fe, pd), sides, dt)], []
-        for k in range(0, 400, 20):
-            run_pair(
-                exchange_steps(fe, "zone_force", "zone_force_in", w_fe, k, 20),
-                exchange_steps(pd, "zone_force", "zone_force_in", w_pd, k, 20),
-            )
-            h.append(invariant((fe, pd), sides, dt))
-            e.append(fe.energies()["total"] + pd.energies()["total"])
-        drift.append(np.abs(np.array(h) - h[0]).max() / max(e))
+    drift = _pair_energy_drifts(reduced)
     assert drift[0] < 1e-7 and drift[1] < 0.2 * drift[0]
