@@ -280,7 +280,8 @@ def bond_sets(case) -> None:
     print(
         f"\nbonds broken by the load beyond x_I + delta ({outcome.status} / {res.status}): "
         f"full PD {len(a)}, coupled {len(b)}, "
-        f"in both {len(a & b)}, in one run only {sym} = {sym / union:.1%} of the union"
+        f"in both {len(a & b)}, in one run only {sym}"
+        + (f" = {sym / union:.1%} of the union" if union else " (none broken yet in either run)")
     )
 
 
