@@ -23,19 +23,22 @@ from pdfe.reproduction.plate_experiments import (  # noqa: E402
     PlainSchwarzRun,
     PlateWave,
     build_plain_junction,
+    bump_start,
     coupled_plain,
     coupled_zone,
-    dof_coordinates,
+    driven_plain_run,
     gershgorin_time_step,
     max_difference,
     modified_energy,
     plain_effective_operator,
+    plate_solver,
+    random_start_norms,
     reference_fe,
     reference_pd,
+    zone_drive_dofs,
 )
 from pdfe.reproduction.schwarz_spectra import discrete_growth_rate, growth_rate  # noqa: E402
 from pdfe.solvers.couplings.plate_junction import build_zone_junction  # noqa: E402
-from pdfe.solvers.integrators.central_difference import CentralDifferenceSolver  # noqa: E402
 from pdfe.solvers.integrators.stability import critical_time_step  # noqa: E402
 from pdfe.solvers.plate.fe import build_fe_plate  # noqa: E402
 from pdfe.solvers.plate.pd import (  # noqa: E402
@@ -217,32 +220,12 @@ def spectra():
         (2e-3, 20000, ((0.01, 0.02),)),
         (1e-3, 160000, ((0.04, 0.08), (0.08, 0.12), (0.12, 0.16))),
     ):
-        j = build_plain_junction(dx_fe=dxf)
-        rng = np.random.default_rng(0)
-        r = PlainSchwarzRun(
-            j,
-            DT,
-            u0_fe=1e-9 * rng.standard_normal(j.fe.mass.size),
-            u0_pd=1e-9 * rng.standard_normal(j.pd.mass.size),
-            dt_critical=math.inf,
-        )
-        ts, ln = [], []
-        for n in range(steps):
-            r.step()
-            if n % 200 == 0:
-                ts.append(r.steps * DT)
-                ln.append(math.log(r.norm()))
-        ts, ln = np.array(ts), np.array(ln)
+        ts, ln = random_start_norms(build_plain_junction(dx_fe=dxf), DT, steps)
         fits = [np.polyfit(ts[(ts >= a) & (ts < b)], ln[(ts >= a) & (ts < b)], 1)[0] for a, b in windows]
         print(
             f"- FE {dxf * 1e3:g} mm: "
             + ", ".join(f"{a * 1e3:g}-{b * 1e3:g} ms: {g:.1f} 1/s" for (a, b), g in zip(windows, fits))
         )
-
-
-def _bump(x):
-    r2 = (x[:, 0] - 0.03) ** 2 + (x[:, 1] - 0.01) ** 2
-    return np.column_stack([1e-6 * np.exp(-r2 / 0.003**2), 0 * x[:, 0]]).ravel()
 
 
 def energy():
@@ -256,7 +239,7 @@ def energy():
     i100 = int(math.ceil(100 * TRANSIT / DT))
     for dxf in (1e-3, 2e-3):
         j = build_plain_junction(dx_fe=dxf)
-        r = PlainSchwarzRun(j, DT, u0_fe=_bump(j.fe.x), u0_pd=_bump(j.pd.x), dt_critical=math.inf)
+        r = PlainSchwarzRun(j, DT, u0_fe=bump_start(j.fe.x), u0_pd=bump_start(j.pd.x), dt_critical=math.inf)
         e0 = r.energy()
         dev = 0.0
         for n in range(steps):
@@ -270,17 +253,7 @@ def energy():
         )
         for L in (0.0,):
             z = build_zone_junction(length=L, dx_fe=dxf)
-            s = CentralDifferenceSolver(
-                kind="pd",
-                name="z",
-                x=dof_coordinates(z.x),
-                mass=z.mass,
-                stiffness=z.stiffness,
-                dt=DT,
-                fixed=z.fixed_dofs,
-                u0=_bump(z.x),
-                dt_critical=math.inf,
-            )
+            s = plate_solver(z, DT, name="z", u0=bump_start(z.x))
             h0, e0 = modified_energy(s, DT), s.energies()["total"]
             hd = ed = 0.0
             for n in range(steps):
@@ -353,16 +326,10 @@ def balance():
     print("\n### plate_wave energy balance (J per 0.01 m of period), after the drive has stopped\n")
     print("| tau (s) | FE | junction | E(2.4e-4 s) | E(4.9e-4 s) | change |")
     print("|---|---|---|---|---|---|")
-    from pdfe.reproduction.plate_experiments import _drive_dofs
-
     for tau in (2e-5, 1e-5):
         c = PlateWave(Ly=0.01, tau=tau)
         for dxf in (1e-3, 2e-3):
-            j = build_plain_junction(c.Lx, c.Ly, c.x_I, 1e-3, dxf, periodic_y=True)
-            dd = _drive_dofs(j.pd.x, c, j.pd.delta)
-            ones = np.ones(dd.size)
-            # the drive is called within this iteration only: the defaults bind this c and ones
-            r = PlainSchwarzRun(j, DT, drive=(dd, lambda t, c=c, ones=ones: c.drive(t) * ones), dt_critical=math.inf)
+            r = driven_plain_run(build_plain_junction(c.Lx, c.Ly, c.x_I, 1e-3, dxf, periodic_y=True), c)
             es = {}
             for _ in range(490):
                 r.step()
@@ -373,18 +340,8 @@ def balance():
                 f"{es[490] / es[240] - 1:+.3%} |"
             )
             z = build_zone_junction(c.Lx, c.Ly, c.x_I, 0.0, 1e-3, dxf, periodic_y=True)
-            dd = _drive_dofs(z.x, c, c.m * 1e-3)
-            s = CentralDifferenceSolver(
-                kind="pd",
-                name="z",
-                x=dof_coordinates(z.x),
-                mass=z.mass,
-                stiffness=z.stiffness,
-                dt=DT,
-                fixed=z.fixed_dofs,
-                layers={"drive": ("input", dd)},
-                dt_critical=math.inf,
-            )
+            dd = zone_drive_dofs(z, c, 1e-3)
+            s = plate_solver(z, DT, name="z", drive_dofs=dd)
             es = {}
             for n in range(490):
                 s.set_interface("drive", c.drive((n + 1) * DT) * np.ones(dd.size))

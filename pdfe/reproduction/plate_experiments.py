@@ -31,8 +31,9 @@ input layer. dt = 1e-6 s. The case itself runs through ``pdfe.run`` (``cases/pla
 this copy adds the plain junction and zone variants the case does not offer.
 
 Helpers of the same tests and bench: ``dof_coordinates`` (the 1D ``x`` these stand-alone runs give
-the integrator), ``modified_energy`` (the exact discrete invariant of
-velocity Verlet) and ``gershgorin_time_step`` (a lower bound of the critical step, against the
+the integrator), ``plate_solver`` (one explicit solver over a plate model), ``bump_start`` (the small plate's
+start), ``random_start_norms`` (the plain run's growth in the time domain), ``modified_energy`` (the exact
+discrete invariant of velocity Verlet) and ``gershgorin_time_step`` (a lower bound of the critical step, against the
 eigen-solve the solvers use).
 """
 
@@ -94,6 +95,46 @@ def grid_interpolation(
     S = sp.csr_matrix((vals, (rows, cols)), shape=(n, ncols * ny))
     S.eliminate_zeros()
     return sp.csr_matrix(sp.kron(S, sp.identity(2), format="csr"))
+
+
+def bump_start(x: np.ndarray) -> np.ndarray:
+    """The small plate's bump start (m, flat interleaved): u_x = 1e-6 exp(-r^2 / (3 mm)^2) about (0.03, 0.01) m,
+    u_y = 0; on the PD side of the 0.04 x 0.02 m junctions it sends waves at every angle to the interface."""
+    r2 = (x[:, 0] - 0.03) ** 2 + (x[:, 1] - 0.01) ** 2
+    return np.column_stack([1e-6 * np.exp(-r2 / 0.003**2), 0 * x[:, 0]]).ravel()
+
+
+def plate_solver(
+    model,
+    dt: float,
+    *,
+    kind: str = "pd",
+    name: str = "zone",
+    u0=None,
+    layers: dict | None = None,
+    drive_dofs: np.ndarray | None = None,
+    dt_critical: float | None = math.inf,
+) -> CentralDifferenceSolver:
+    """One :class:`CentralDifferenceSolver` over a whole plate model (anything with ``x`` [n, 2] (m), ``mass``
+    (kg per dof), ``stiffness`` (N/m) and ``fixed_dofs``: an FE or PD plate, a zone junction) at step ``dt`` (s).
+    ``u0``: the start (m, flat; rest if None); ``layers``: the solver's layers, ``drive_dofs`` one more input
+    layer ``"drive"`` after them. ``dt_critical``: inf (the default) skips the critical-step check (the studies
+    choose dt), None computes it."""
+    layers = dict(layers or {})
+    if drive_dofs is not None:
+        layers["drive"] = ("input", np.asarray(drive_dofs))
+    return CentralDifferenceSolver(
+        kind=kind,
+        name=name,
+        x=dof_coordinates(model.x),
+        mass=model.mass,
+        stiffness=model.stiffness,
+        dt=dt,
+        fixed=model.fixed_dofs,
+        layers=layers,
+        u0=u0,
+        dt_critical=dt_critical,
+    )
 
 
 # ----------------------------------------------------------------------------------------------
@@ -244,32 +285,17 @@ class PlainSchwarzRun:
         self.N_out = n_out
         self.NF = sp.csr_matrix(Nc[:, n_out])
         self.N2 = sp.csr_matrix(Nc[:, j.fe_in])
-        self.fe = CentralDifferenceSolver(
-            kind="fe",
-            name="fe",
-            x=dof_coordinates(fe.x),
-            mass=fe.mass,
-            stiffness=fe.stiffness,
-            dt=dt,
-            fixed=fe.fixed_dofs,
-            layers={"g2": ("input", j.fe_in), "out": ("output", n_out)},
-            u0=u0_fe,
-            dt_critical=dt_critical,
-        )
-        layers = {"g1": ("input", j.pd_in), "out": ("output", self.W_out)}
+        fe_layers = {"g2": ("input", j.fe_in), "out": ("output", n_out)}
+        self.fe = plate_solver(fe, dt, kind="fe", name="fe", u0=u0_fe, layers=fe_layers, dt_critical=dt_critical)
         self.drive = drive
-        if drive is not None:
-            layers["drive"] = ("input", np.asarray(drive[0]))
-        self.pd = CentralDifferenceSolver(
+        self.pd = plate_solver(
+            pd,
+            dt,
             kind="pd",
             name="pd",
-            x=dof_coordinates(pd.x),
-            mass=pd.mass,
-            stiffness=pd.stiffness,
-            dt=dt,
-            fixed=pd.fixed_dofs,
-            layers=layers,
             u0=u0_pd,
+            layers={"g1": ("input", j.pd_in), "out": ("output", self.W_out)},
+            drive_dofs=None if drive is None else drive[0],
             dt_critical=dt_critical,
         )
         self.dt = dt
@@ -305,6 +331,27 @@ class PlainSchwarzRun:
             f = {k: v.reshape(-1) for k, v in solver.fields().items()}  # per dof
             s += float(np.sum(solver.mass[free] * (f["u"][free] ** 2 + (self.dt * f["v"][free]) ** 2)))
         return math.sqrt(s)
+
+
+def random_start_norms(j: PlainJunction, dt: float, steps: int, every: int = 200) -> tuple[np.ndarray, np.ndarray]:
+    """The plain junction's Schwarz run from a random start (1e-9 m normal, seed 0, FE then PD): times t (s) and
+    ln of :meth:`PlainSchwarzRun.norm` every ``every`` steps over ``steps`` steps; the slope of a log-linear fit
+    over a window is the time-domain growth rate (1/s)."""
+    rng = np.random.default_rng(0)
+    r = PlainSchwarzRun(
+        j,
+        dt,
+        u0_fe=1e-9 * rng.standard_normal(j.fe.mass.size),
+        u0_pd=1e-9 * rng.standard_normal(j.pd.mass.size),
+        dt_critical=math.inf,
+    )
+    ts, ln = [], []
+    for n in range(steps):
+        r.step()
+        if n % every == 0:
+            ts.append(r.steps * dt)
+            ln.append(math.log(r.norm()))
+    return np.array(ts), np.array(ln)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -415,6 +462,19 @@ def _drive_dofs(x: np.ndarray, case: PlateWave, delta: float) -> np.ndarray:
     return dofs_of(nodes, 2, (0,))
 
 
+def zone_drive_dofs(z: ZoneJunction, case: PlateWave, dx_pd: float) -> np.ndarray:
+    """The x dofs of the zone junction's nodes within the PD horizon m dx_pd (m) of the driven edge x = Lx."""
+    return _drive_dofs(z.x, case, case.m * dx_pd)
+
+
+def driven_plain_run(j: PlainJunction, case: PlateWave) -> PlainSchwarzRun:
+    """The plain junction's Schwarz run at ``case.dt`` from rest, the case's drive on the PD nodes within delta of
+    x = Lx (no critical-step check: the studies choose dt)."""
+    dd = _drive_dofs(j.pd.x, case, j.pd.delta)
+    ones = np.ones(dd.size)
+    return PlainSchwarzRun(j, case.dt, drive=(dd, lambda t: case.drive(t) * ones), dt_critical=math.inf)
+
+
 def _run(solver: CentralDifferenceSolver, case: PlateWave, n_drive: int, t_out: float) -> None:
     steps = int(round(t_out / case.dt))
     ones = np.ones(n_drive)
@@ -431,17 +491,7 @@ def reference_pd(case: PlateWave, dx: float, t_out: float | None = None, **pd_op
         case.Lx, case.Ly, dx, case.E, case.rho, case.h, case.m, periodic_y=True, fix_x0=True, **pd_options
     )
     dd = _drive_dofs(p.x, case, p.delta)
-    s = CentralDifferenceSolver(
-        kind="pd",
-        name="pd-ref",
-        x=dof_coordinates(p.x),
-        mass=p.mass,
-        stiffness=p.stiffness,
-        dt=case.dt,
-        fixed=p.fixed_dofs,
-        layers={"drive": ("input", dd)},
-        dt_critical=math.inf,
-    )
+    s = plate_solver(p, case.dt, kind="pd", name="pd-ref", drive_dofs=dd)
     _run(s, case, dd.size, t_out)
     keep = p.x[:, 0] > -1e-12
     return p.x[keep], s.u.reshape(-1, 2)[keep]
@@ -452,17 +502,7 @@ def reference_fe(case: PlateWave, dx: float, t_out: float | None = None) -> tupl
     t_out = case.t_R if t_out is None else t_out
     f = build_fe_plate(case.Lx, case.Ly, dx, case.E, case.rho, case.h, periodic_y=True, fix_x0=True)
     dd = _drive_dofs(f.x, case, 0.0)
-    s = CentralDifferenceSolver(
-        kind="fe",
-        name="fe-ref",
-        x=dof_coordinates(f.x),
-        mass=f.mass,
-        stiffness=f.stiffness,
-        dt=case.dt,
-        fixed=f.fixed_dofs,
-        layers={"drive": ("input", dd)},
-        dt_critical=math.inf,
-    )
+    s = plate_solver(f, case.dt, kind="fe", name="fe-ref", drive_dofs=dd)
     _run(s, case, dd.size, t_out)
     return f.x, s.u.reshape(-1, 2)
 
@@ -485,9 +525,7 @@ def coupled_plain(
         periodic_y=True,
         calibration=calibration,
     )
-    dd = _drive_dofs(j.pd.x, case, j.pd.delta)
-    ones = np.ones(dd.size)
-    r = PlainSchwarzRun(j, case.dt, drive=(dd, lambda t: case.drive(t) * ones), dt_critical=math.inf)
+    r = driven_plain_run(j, case)
     for _ in range(int(round(t_out / case.dt))):
         r.step()
     return j.fe.x, r.fe.u.reshape(-1, 2), j.pd.x, r.pd.u.reshape(-1, 2)
@@ -517,18 +555,8 @@ def coupled_zone(
         periodic_y=True,
         calibration=calibration,
     )
-    dd = _drive_dofs(z.x, case, case.m * dx_pd)
-    s = CentralDifferenceSolver(
-        kind="pd",
-        name="zone",
-        x=dof_coordinates(z.x),
-        mass=z.mass,
-        stiffness=z.stiffness,
-        dt=case.dt,
-        fixed=z.fixed_dofs,
-        layers={"drive": ("input", dd)},
-        dt_critical=math.inf,
-    )
+    dd = zone_drive_dofs(z, case, dx_pd)
+    s = plate_solver(z, case.dt, drive_dofs=dd)
     _run(s, case, dd.size, t_out)
     return z.x, s.u.reshape(-1, 2)
 
