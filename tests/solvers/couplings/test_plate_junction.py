@@ -7,19 +7,22 @@ import math
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
+from scipy.sparse.linalg import eigsh
 
 from pdfe.reproduction.plate_experiments import (
     PartitionedZoneRun,
     PlainSchwarzRun,
     build_plain_junction,
-    dof_coordinates,
+    bump_start,
     modified_energy,
     plain_effective_operator,
+    plate_solver,
+    random_start_norms,
     transverse_growth_rates,
 )
 from pdfe.reproduction.schwarz_spectra import discrete_growth_rate, growth_rate
 from pdfe.solvers.couplings.plate_junction import build_zone_junction, lattice_D
-from pdfe.solvers.integrators.central_difference import CentralDifferenceSolver
 from pdfe.solvers.plate.fe import build_fe_plate
 from pdfe.solvers.plate.pd import build_pd_plate, dofs_of
 
@@ -27,34 +30,29 @@ DT = 1e-6
 TRANSIT = 0.04 / math.sqrt(1e9 / (7800 * (1 - 1 / 9)))  # one P-wave transit of the small plate (s)
 
 
-def _bump(x):
-    """u_x = 1e-6 m exp(-r^2 / (3 mm)^2) about (0.03, 0.01) m: waves at every angle from the PD side."""
-    r2 = (x[:, 0] - 0.03) ** 2 + (x[:, 1] - 0.01) ** 2
-    return np.column_stack([1e-6 * np.exp(-r2 / 0.003**2), 0 * x[:, 0]]).ravel()
-
-
 def _time_domain_growth(j, steps, fit_from):
-    rng = np.random.default_rng(0)
-    r = PlainSchwarzRun(
-        j,
-        DT,
-        u0_fe=1e-9 * rng.standard_normal(j.fe.mass.size),
-        u0_pd=1e-9 * rng.standard_normal(j.pd.mass.size),
-        dt_critical=math.inf,
-    )
-    ts, ln = [], []
-    for n in range(steps):
-        r.step()
-        if n % 200 == 0 and r.steps * DT >= fit_from:
-            ts.append(r.steps * DT)
-            ln.append(math.log(r.norm()))
-    return np.polyfit(ts, ln, 1)[0]
+    """Growth rate (1/s) of the random start's norm, log-linear fit from ``fit_from`` (s) on."""
+    ts, ln = random_start_norms(j, DT, steps)
+    return np.polyfit(ts[ts >= fit_from], ln[ts >= fit_from], 1)[0]
 
 
+def test_plain_junction_non_matching_small_plate_grows():
+    """The reduced twin of the SPEC plate's study below: FE 2 mm / PD 1 mm on a 0.02 x 0.01 plate (x_I = 0.01,
+    290 free dofs): complex pairs, max |Im sqrt(lambda)| = 1618.0 1/s, central differences at dt = 1e-6 s
+    1636.6 1/s (discrete roots), the random start's norm grows at that rate (fit over 5-10 ms: -0.5 %)."""
+    j = build_plain_junction(Lx=0.02, Ly=0.01, x_I=0.01, dx_fe=2e-3)
+    lam = np.linalg.eigvals(plain_effective_operator(j)[0])
+    assert abs(growth_rate(lam) - 1618.0) < 1.0
+    gd = discrete_growth_rate(lam, DT)
+    assert abs(gd - 1636.6) < 1.0
+    assert abs(_time_domain_growth(j, 10000, 0.005) / gd - 1) < 0.015
+
+
+@pytest.mark.slow
 def test_plain_junction_non_matching_grows_as_spec():
     """FE 2 mm / PD 1 mm: A_eff has complex pairs, max |Im sqrt(lambda)| = 822.8 1/s (SPEC about 820);
     central differences at dt = 1e-6 s grow at 834.8 1/s (discrete roots), measured 831 1/s from a
-    random start (fit over 10-20 ms)."""
+    random start (fit over 10-20 ms). Reduced twin: test_plain_junction_non_matching_small_plate_grows."""
     j = build_plain_junction(dx_fe=2e-3)
     A, F, P = plain_effective_operator(j)
     lam = np.linalg.eigvals(A)
@@ -104,7 +102,7 @@ def test_plain_junction_energy_grows_over_100_transits():
     its start at matching grids (max deviation 32 %), 6e4 times above with FE 2 mm."""
     for dxf, lo, hi in ((1e-3, 1.1, 1.3), (2e-3, 1e4, 1e6)):
         j = build_plain_junction(dx_fe=dxf)
-        r = PlainSchwarzRun(j, DT, u0_fe=_bump(j.fe.x), u0_pd=_bump(j.pd.x), dt_critical=math.inf)
+        r = PlainSchwarzRun(j, DT, u0_fe=bump_start(j.fe.x), u0_pd=bump_start(j.pd.x), dt_critical=math.inf)
         e0 = r.energy()
         for _ in range(int(math.ceil(100 * TRANSIT / DT))):
             r.step()
@@ -169,18 +167,20 @@ def test_zone_weights_and_limits():
 
 @pytest.mark.parametrize("dx_fe", [1e-3, 2e-3])
 def test_zone_spectrum_real_stable_and_critical_step(dx_fe):
-    """K symmetric, M^-1 K positive definite on the free dofs: real frequencies, growth 0. The
-    non-symmetric eigen-solver's round-off leaves |Im sqrt(lambda)| < 1 1/s (the plain junction:
-    158 and 823 1/s). Critical step 2.64e-6 (1 mm) and 2.84e-6 s (2 mm, sharp zone) >= FE's 2.63e-6."""
+    """K symmetric, M^-1 K positive definite on the free dofs (M^-1/2 K M^-1/2 has a Cholesky factor): real
+    frequencies, growth 0. The non-symmetric eigen-solver's round-off leaves |Im sqrt(lambda)| < 1 1/s (the plain
+    junction: 158 and 823 1/s). Critical step 2 / sqrt(lambda_max) (Lanczos, to round-off) 2.64e-6 (1 mm) and
+    3.04e-6 s (2 mm, sharp zone) >= FE's 2.63e-6."""
     z = build_zone_junction(dx_fe=dx_fe)
     K = z.stiffness
     assert abs(K - K.T).max() <= 1e-15 * abs(K).max()
     idx = np.flatnonzero(z.free)
-    s = 1 / np.sqrt(z.mass[idx])
-    ks = K[idx][:, idx].toarray() * s[:, None] * s[None, :]
-    lam = np.linalg.eigvalsh(0.5 * (ks + ks.T))
-    assert lam.min() > 0
-    assert 2 / math.sqrt(lam.max()) >= 2.63e-6
+    s = sp.diags(1 / np.sqrt(z.mass[idx]))
+    ks = s @ K[idx][:, idx] @ s
+    ks = sp.csr_matrix(0.5 * (ks + ks.T))
+    np.linalg.cholesky(ks.toarray())  # raises LinAlgError unless positive definite
+    lam_max = eigsh(ks, k=1, which="LA", v0=np.ones(idx.size), return_eigenvectors=False)[0]
+    assert 2 / math.sqrt(lam_max) >= 2.63e-6
     # the general (non-symmetric) eigen-solver on M^-1 K, on the 0.02 x 0.01 plate (cheap)
     zs = build_zone_junction(Lx=0.02, Ly=0.01, x_I=0.012, dx_fe=dx_fe)
     i2 = np.flatnonzero(zs.free)
@@ -193,17 +193,7 @@ def test_zone_energy_conserved_over_100_transits(dx_fe):
     """Bump start, 100 P transits: the velocity-Verlet invariant constant to 4e-15 (round-off); T + U
     within its O(dt^2 w^2) oscillation of 0.6 %, no drift."""
     z = build_zone_junction(dx_fe=dx_fe)
-    s = CentralDifferenceSolver(
-        kind="pd",
-        name="zone",
-        x=dof_coordinates(z.x),
-        mass=z.mass,
-        stiffness=z.stiffness,
-        dt=DT,
-        fixed=z.fixed_dofs,
-        u0=_bump(z.x),
-        dt_critical=math.inf,
-    )
+    s = plate_solver(z, DT, u0=bump_start(z.x))
     h0, e0 = modified_energy(s, DT), s.energies()["total"]
     hdev = edev = 0.0
     for n in range(int(math.ceil(100 * TRANSIT / DT))):
@@ -230,19 +220,9 @@ def test_partitioned_zone_equals_monolithic(dx_fe, split, n_shared):
         xs = np.unique(np.round(z.x[z.interface_nodes, 0], 9))
         assert xs.min() >= z.x_a - 1e-12 and xs.max() <= z.x_I + 1e-12 and xs.size == 8
         assert abs(z.K_pd).sum() > 0 and abs(z.K_fe).sum() > 0
-    u0 = _bump(z.x)
+    u0 = bump_start(z.x)
     r = PartitionedZoneRun(z, DT, u0=u0)
-    s = CentralDifferenceSolver(
-        kind="pd",
-        name="zone",
-        x=dof_coordinates(z.x),
-        mass=z.mass,
-        stiffness=z.stiffness,
-        dt=DT,
-        fixed=z.fixed_dofs,
-        u0=u0,
-        dt_critical=math.inf,
-    )
+    s = plate_solver(z, DT, u0=u0)
     for _ in range(1500):
         r.step()
         s.step()
