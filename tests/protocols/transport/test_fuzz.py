@@ -19,6 +19,10 @@ def _rss_kb(pid: int) -> int:
     return 0
 
 
+#: error codes of docs/protocol.md that every fuzzing run below must provoke (the in-process handler: also unsupported)
+CODES = {"bad_frame", "schema", "bad_shape", "non_finite", "bad_layer", "unknown_op", "busy", "out_of_order_step"}
+
+
 def test_malformed_messages_between_valid_steps_change_nothing(tmp_path):
     p, ep = _serve(tmp_path, "pd")
     try:
@@ -29,16 +33,7 @@ def test_malformed_messages_between_valid_steps_change_nothing(tmp_path):
         err = _stop(p)
     assert not rep.problems, rep.problems[:5]
     assert rep.malformed >= 2000 and len(rep.valid) == 40
-    assert {
-        "bad_frame",
-        "schema",
-        "bad_shape",
-        "non_finite",
-        "bad_layer",
-        "unknown_op",
-        "busy",
-        "out_of_order_step",
-    } <= set(rep.codes)
+    assert CODES <= set(rep.codes)
     assert rss1 - rss0 < 50_000, (rss0, rss1)  # kB: no growth with the number of messages
     assert "Traceback" not in err
     _replay(rep)
@@ -51,17 +46,7 @@ def test_malformed_messages_to_the_handler_in_process_change_nothing(caplog):
     rep = fuzz(handler, steps=20, malformed=1000, seed=20261216)
     assert not rep.problems, rep.problems[:5]
     assert rep.malformed >= 1000 and len(rep.valid) == 20
-    assert {
-        "bad_frame",
-        "schema",
-        "bad_shape",
-        "non_finite",
-        "bad_layer",
-        "unknown_op",
-        "busy",
-        "out_of_order_step",
-        "unsupported",
-    } <= set(rep.codes)
+    assert CODES | {"unsupported"} <= set(rep.codes)
     assert not [r for r in caplog.records if r.exc_info]  # clients' errors are log lines, never a traceback
     _replay(rep)
 

@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 import pytest
+from test_protocol import _stop
 
 from pdfe.cases import case_to_toml, load_case
 from pdfe.coupling_manager.api import run
@@ -50,16 +51,6 @@ def _start(cmd: list[str], err_path: Path) -> tuple[subprocess.Popen, str]:
     line = p.stdout.readline().strip()
     assert line.startswith("PDFE-SERVING "), (line, err_path.read_text())
     return p, line.split(" ", 1)[1]
-
-
-def _stop(p: subprocess.Popen) -> None:
-    if p.poll() is None:
-        p.terminate()
-    try:
-        p.wait(10)
-    except subprocess.TimeoutExpired:
-        p.kill()
-        p.wait()
 
 
 def _step_index(endpoint: str) -> int:
