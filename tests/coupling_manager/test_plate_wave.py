@@ -7,6 +7,8 @@ R). Only the plain junction on non-matching grids, which the case does not offer
 copy in :mod:`pdfe.reproduction.plate_experiments`; on matching grids that copy is the case's Dirichlet junction.
 """
 
+import functools
+
 import pytest
 
 from pdfe.cases import load_case
@@ -17,10 +19,18 @@ DX = 1e-3
 NARROW = ["geometry.Ly=0.01", "time.t_end=4.9e-4", "time.snapshot_times=[4.9e-4]"]
 
 
+@functools.cache
 def _metrics(*sets: str, method: str = "schwarz") -> dict:
+    """The metrics of the narrow case with ``sets`` (one run per module for the same arguments: read only)."""
     r = run(load_case("plate_wave", NARROW + list(sets)), method=method, transport={"solvers": "inproc"}, quiet=True)
     assert r.status == "ok"
     return r.metrics
+
+
+@functools.cache
+def _reference_pd(calibration: str | None):
+    """Full PD of the stand-alone copy on the narrow plate (nodes, u at t_R), once per module per calibration."""
+    return reference_pd(PlateWave(Ly=0.01), DX, calibration=calibration)
 
 
 def _R(*sets: str, method: str = "schwarz") -> float:
@@ -48,10 +58,12 @@ def test_plain_junction_copy_is_the_dirichlet_junction_on_matching_grids():
     the case's Dirichlet R at matching grids, to round-off (4e-9 relative: the two sum in other orders)."""
     case = PlateWave(Ly=0.01)
     for cal in (None, "C11"):
-        xr, ur = reference_pd(case, DX, calibration=cal)
+        xr, ur = _reference_pd(cal)
         xp, up = coupled_plain(case, DX, 1e-3, calibration=cal)[2:]
         R = max_difference(xp, up, xr, ur, DX, lambda p: p[:, 0] > case.x_I + case.m * DX + 1e-9)
-        assert R == pytest.approx(_R("schwarz.junction=dirichlet", f"pd.calibration={cal or 'none'}"), rel=1e-6)
+        # the same runs as test_dirichlet_junction_R's on matching grids (fe.dx = 1e-3 is the case's)
+        case_R = _R("schwarz.junction=dirichlet", f"fe.dx={1e-3}", f"pd.calibration={cal or 'none'}")
+        assert R == pytest.approx(case_R, rel=1e-6)
 
 
 def test_plain_junction_non_matching_R():
@@ -60,7 +72,7 @@ def test_plain_junction_non_matching_R():
     bands on the same grids."""
     case = PlateWave(Ly=0.01)
     for cal, lo, hi in ((None, 1.85e-7, 1.98e-7), ("C11", 1.42e-7, 1.56e-7)):
-        xr, ur = reference_pd(case, DX, calibration=cal)
+        xr, ur = _reference_pd(cal)
         xp, up = coupled_plain(case, DX, 2e-3, calibration=cal)[2:]
         R = max_difference(xp, up, xr, ur, DX, lambda p: p[:, 0] > case.x_I + case.m * DX + 1e-9)
         assert lo < R < hi, cal
@@ -81,6 +93,6 @@ def test_reference_difference_sets_T():
     """T is dominated by the FE/PD model difference: full FE and full PD differ by 3.86e-6 m (39 % of the
     pulse, PD 1.5 % fast and both dispersive at 7.6 cells per pulse width) where the coupled run's T is
     3.6e-6 m."""
-    m = _metrics("schwarz.junction=dirichlet")
+    m = _metrics("schwarz.junction=dirichlet", f"fe.dx={1e-3}", "pd.calibration=none")  # test_dirichlet_junction_R's
     assert 3.7e-6 < m["references_difference"] < 4.0e-6
     assert abs(m["transmitted_error"] / m["references_difference"] - 1) < 0.1

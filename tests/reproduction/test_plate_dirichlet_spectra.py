@@ -19,14 +19,20 @@ def case():
     return small_plate_case(2e-3, False, Lx=0.02, Ly=0.01)
 
 
-def test_reduced_plate_rate(case):
-    g = dirichlet_growth(case, dt=case.time.dt)
+@pytest.fixture(scope="module")
+def growth(case):
+    """The reduced plate's :func:`dirichlet_growth` at the case's step (one dense eigen-solve for the module)."""
+    return dirichlet_growth(case, dt=case.time.dt)
+
+
+def test_reduced_plate_rate(growth):
+    g = growth
     assert g["dofs"] == 280
     assert g["growth"] == pytest.approx(4510.3, rel=1e-3)  # measured 4510.31 1/s
     assert g["growth"] < g["growth_dt"] < 1.02 * g["growth"]  # central differences at 1e-6 s: +1.3 %
 
 
-def test_product_solvers_grow_at_the_operator_rate(case):
+def test_product_solvers_grow_at_the_operator_rate(case, growth):
     """Jacobi exchange of the product's Schwarz solvers (maps as the handshake builds them: on nested grids,
     Gamma_2 takes PD's values at its nodes, Gamma_1 the FE shape functions), fit of log sqrt(u.M u + dt^2 v.M v)."""
     from pdfe.coupling_manager.mapping import tensor_interpolation
@@ -62,13 +68,13 @@ def test_product_solvers_grow_at_the_operator_rate(case):
         )
     t = dt * np.arange(1, 2401)
     slope = np.polyfit(t[1200:], 0.5 * np.log(norms[1200:]), 1)[0]
-    assert slope == pytest.approx(dirichlet_growth(case, dt=dt)["growth_dt"], rel=0.02)
+    assert slope == pytest.approx(growth["growth_dt"], rel=0.02)
 
 
-def test_band_widths_do_not_change_the_rate(case):
+def test_band_widths_do_not_change_the_rate(growth):
     """Configuration 0 with gamma1 = delta, gamma2 = dx (n1 = 3, n2 = 1) against the default configuration 5
     (2 delta bands): a wider band only copies more of the other side's free nodes."""
     narrow = small_plate_case(
         2e-3, False, Lx=0.02, Ly=0.01, **{"schwarz.config_case": 0, "schwarz.gamma1": "delta", "schwarz.gamma2": "dx"}
     )
-    assert dirichlet_growth(narrow)["growth"] == pytest.approx(dirichlet_growth(case)["growth"], rel=1e-9)
+    assert dirichlet_growth(narrow)["growth"] == pytest.approx(growth["growth"], rel=1e-9)
