@@ -220,46 +220,12 @@ def splice_with_fe_modulus(case, E_fe: float):
     experiment that separates the mesh-independent reflection (PD's E_eff != E) from the rest.
     Needs ``pd.transition_length > 0``. Returns a solver like :func:`solvers.couplings.splice.build_splice`.
     """
-    import dataclasses
-
-    from pdfe.solvers.bar.fe import fe_bar_matrices
-    from pdfe.solvers.bar.grids import end_drive, initial_displacement
-    from pdfe.solvers.couplings.splice import splice_layout
-    from pdfe.solvers.couplings.transition import coupling_zone_end, transition_stiffness, zone_of_case
+    from pdfe.solvers.couplings.splice import splice_layout, splice_solver
+    from pdfe.solvers.couplings.transition import splice_matrices_with_zone
 
     lay = splice_layout(case)
-    E, A, rho = case.material.E, case.geometry.A, case.material.rho
-    zone = dataclasses.replace(zone_of_case(case, lay.x_b), E=E_fe)
-    n_fe, n_pd = lay.n_fe, lay.x_pd.size
-    F = n_fe - 1
-    m_fe, k_fe = fe_bar_matrices(lay.x_fe, E_fe, A, rho)
-    m_fe[F] = rho * A * (lay.trib_hi[F] - lay.trib_lo[F])
-    k_pp = transition_stiffness(lay.x_pd, lay.dx_pd, E, A, lay.delta, zone, case.pd.partial_volumes)
-    kc = E_fe * A / lay.h_c
-    k_fe = k_fe + sp.csr_matrix(([kc], ([F], [F])), shape=(n_fe, n_fe))
-    k_pp = k_pp + sp.csr_matrix(([kc], ([0], [0])), shape=(n_pd, n_pd))
-    k_fp = sp.csr_matrix(([-kc], ([F], [0])), shape=(n_fe, n_pd))
-    K = sp.bmat([[k_fe, k_fp], [k_fp.T, k_pp]], format="csr")
-    mass = np.concatenate([m_fe, np.full(n_pd, rho * A * lay.dx_pd)])
-    x = lay.x
-    tip = x.size - 1
-    free = np.ones(x.size, dtype=bool)
-    free[[0, tip]] = False
-    return CentralDifferenceSolver(
-        kind="splice",
-        name="splice-fe-modulus",
-        x=x,
-        mass=mass,
-        stiffness=K,
-        dt=case.time.dt,
-        fixed=[0],
-        drive=end_drive(case, tip),
-        u0=initial_displacement(case, x),
-        probes=[tip],
-        subdomains={"fe": ("fe", np.arange(n_fe)), "pd": ("pd", np.arange(n_fe, x.size))},
-        dt_critical=splice_critical_time_step(mass, K, free),
-        coupling_zone=(lay.x_b - lay.delta, coupling_zone_end(case, lay.x_b)),
-    )
+    mass, K = splice_matrices_with_zone(case, lay, E_fe=E_fe)
+    return splice_solver(case, mass, K, lay, "splice-fe-modulus")
 
 
 def reflected_amplitude(case, solver) -> float:

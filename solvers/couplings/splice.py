@@ -252,6 +252,15 @@ def build_splice(case: Case, role: str = "reference") -> CentralDifferenceSolver
 
         return build_plate_splice(case, role)
     mass, K, lay = splice_matrices(case)
+    return splice_solver(case, mass, K, lay, f"splice-{case.splice.variant}", case_digest(case))
+
+
+def splice_solver(
+    case: Case, mass: np.ndarray, K: sp.csr_matrix, lay: SpliceLayout, name: str, config_digest: str = ""
+) -> CentralDifferenceSolver:
+    """The splice solver of ``case`` over its matrices (``mass`` kg, ``K`` N/m, node order of ``lay``): FE node
+    x = 0 fixed, the drive (if any) and the probe on the PD node x = L, central differences at ``case.time.dt``
+    below the operator's critical step. ``config_digest``: the case's digest when the matrices are its own."""
     x = lay.x
     n_fe = lay.n_fe
     tip = x.size - 1
@@ -261,7 +270,7 @@ def build_splice(case: Case, role: str = "reference") -> CentralDifferenceSolver
         free[tip] = False
     return CentralDifferenceSolver(
         kind="splice",
-        name=f"splice-{case.splice.variant}",
+        name=name,
         x=x,
         mass=mass,
         stiffness=K,
@@ -273,5 +282,5 @@ def build_splice(case: Case, role: str = "reference") -> CentralDifferenceSolver
         subdomains={"fe": ("fe", np.arange(n_fe)), "pd": ("pd", np.arange(n_fe, x.size))},
         dt_critical=splice_critical_time_step(mass, K, free),
         coupling_zone=(lay.x_b - lay.delta, _zone_end(case, lay)),
-        config_digest=case_digest(case),
+        config_digest=config_digest,
     )

@@ -43,7 +43,7 @@ runs in a time step.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import scipy.sparse as sp
@@ -279,13 +279,15 @@ def schwarz_pd_stiffness(case, x: np.ndarray, edge_node: int) -> sp.csr_matrix:
     )
 
 
-def splice_matrices_with_zone(case, lay) -> tuple[np.ndarray, sp.csr_matrix]:
+def splice_matrices_with_zone(case, lay, E_fe: float | None = None) -> tuple[np.ndarray, sp.csr_matrix]:
     """Lumped mass (kg) and symmetric stiffness (N/m) of Splice with the transition zone on its PD part.
 
     Node order and masses as :func:`solvers.couplings.splice.splice_matrices` (``lay`` its layout). No PD
     bond reaches an FE node (their weights are zero), so ``splice.variant`` and
     ``splice.fe_volume`` do not matter: the coupled element E A / h_c joins x_F and x_P and acts
-    on both rows, like any FE element.
+    on both rows, like any FE element. ``E_fe`` (Pa): the FE part's modulus (its elements, the coupled
+    element and the zone's FE end) when not the case's E (an experiment of
+    :mod:`pdfe.reproduction.transition_experiments`).
     """
     from pdfe.solvers.bar.fe import fe_bar_matrices
 
@@ -293,12 +295,16 @@ def splice_matrices_with_zone(case, lay) -> tuple[np.ndarray, sp.csr_matrix]:
     n_fe, n_pd = lay.n_fe, lay.x_pd.size
     F = n_fe - 1
     zone = zone_of_case(case, lay.x_b)
+    if E_fe is None:
+        E_fe = E
+    else:
+        zone = replace(zone, E=E_fe)
     check_zone_fits(case, zone, float(lay.x_pd[-1]), "splice")
-    m_fe, k_fe = fe_bar_matrices(lay.x_fe, E, A, rho)
+    m_fe, k_fe = fe_bar_matrices(lay.x_fe, E_fe, A, rho)
     m_fe[F] = rho * A * (lay.trib_hi[F] - lay.trib_lo[F])
     m_pd = np.full(n_pd, rho * A * lay.dx_pd)
     k_pp = transition_stiffness(lay.x_pd, lay.dx_pd, E, A, lay.delta, zone, case.pd.partial_volumes)
-    kc = E * A / lay.h_c
+    kc = E_fe * A / lay.h_c
     k_fe = k_fe + sp.csr_matrix(([kc], ([F], [F])), shape=(n_fe, n_fe))
     k_pp = k_pp + sp.csr_matrix(([kc], ([0], [0])), shape=(n_pd, n_pd))
     k_fp = sp.csr_matrix(([-kc], ([F], [0])), shape=(n_fe, n_pd))
