@@ -161,10 +161,11 @@ def test_same_frames_as_the_zeromq_pair_path(tmp_path):
 
 @pytest.mark.parametrize("fence", FENCES)
 @pytest.mark.parametrize("spin", [0.0, 2e-6])
-def test_no_lost_wakeup_under_stress(fence, spin):
-    """Every wait takes the sleep path (spin 0) or races it (2 us spins): all 10,000 exchanges
-    complete and no blocking wait ever ends by its 60 s slice with the frame already there."""
-    steps = 10000
+@pytest.mark.parametrize("steps", [2500, pytest.param(10000, marks=pytest.mark.slow)])
+def test_no_lost_wakeup_under_stress(fence, spin, steps):
+    """Every wait takes the sleep path (spin 0) or races it (2 us spins): all the exchanges (2,500 in the default
+    suite, the 10,000 of the study with -m slow) complete and no blocking wait ever ends by its 60 s slice with the
+    frame already there."""
     link = _created(fence=fence, spin_max_s=spin, sleep_slice_s=60.0, spin_grow_s=0.0)
     p = _start("attach", link.endpoint, str(steps), f"fence={fence}", f"spin={spin}", "slice=60", "grow=0")
     try:
