@@ -338,7 +338,7 @@ def _broken_bonds(solver, x: np.ndarray, case) -> set[tuple[int, ...]]:
     coupling zone (x > x_I + delta)."""
     rows = solver.rows
     i, j = rows.i(), rows.j
-    broken = solver.broken() & ~solver._notch
+    broken = solver.broken() & ~solver.notched_mask
     beyond = case.coupling.x_interface + case.delta
     keep = broken & (x[i, 0] > beyond) & (x[j, 0] > beyond)
     ij = np.rint((x - np.asarray(case.geometry.origin)) / case.pd.dx - 0.5).astype(np.int64)
@@ -364,7 +364,8 @@ def bond_sets(case) -> None:
     print(
         f"\nbonds broken by the load beyond x_I + delta ({outcome.status} / {res.status}): "
         f"full PD {len(a)}, coupled {len(b)}, "
-        f"in both {len(a & b)}, in one run only {sym} = {sym / union:.1%} of the union"
+        f"in both {len(a & b)}, in one run only {sym}"
+        + (f" = {sym / union:.1%} of the union" if union else " (none broken yet in either run)")
     )
 
 
