@@ -535,9 +535,12 @@ EDGE = 1e300
 
 def _become(old, new) -> None:
     """Make ``old`` the solver ``new`` (one attribute dict for both): whoever holds ``old`` (a request handler, a
-    transport, the manager in process) now holds the solver after the move."""
-    if type(old) is not type(new):
-        raise RepartitionError(f"repartition: the rebuilt solver is a {type(new).__name__}, not a {type(old).__name__}")
+    transport, the manager in process) now holds the solver after the move. ``old`` keeps its class, which must be
+    ``new``'s or a subclass of it (a solver a user or a test instruments by subclassing keeps its behaviour)."""
+    if not isinstance(old, type(new)):
+        raise RepartitionError(
+            f"repartition: the rebuilt solver is a {type(new).__name__}, and {type(old).__name__} is not one"
+        )
     old.__dict__ = new.__dict__
 
 
