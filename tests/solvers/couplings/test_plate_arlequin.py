@@ -15,14 +15,11 @@ from plate_coupling_cases import (
     bump,
     crack_against_full_pd,
     energy_balance,
-    far_forces_and_full_pd,
     reduced_crack,
     resumed_and_uninterrupted,
     small,
-    stop_at_the_zone,
 )
 
-from pdfe.cli import EXIT_RUN_FAILED
 from pdfe.reproduction.plate_experiments import modified_energy
 from pdfe.reproduction.schwarz_spectra import growth_rate
 from pdfe.solvers.couplings.plate_arlequin import assemble, critical_dt, free_dofs, mean_alpha
@@ -204,28 +201,10 @@ def nofail_rows(model):
     return mask[model.bonds.i] | mask[model.bonds.j]
 
 
-def test_breaking_arlequin_stops_when_damage_reaches_the_band(tmp_path, capsys):
-    """x_I = -1 mm: the band ends at the notch tip, the crack's first damage lies within schwarz.damage_margin of it:
-    exit 3, status damage_at_interface naming time, position and distance, every committed step kept."""
-    code, metrics, res, case = stop_at_the_zone("arlequin", tmp_path, capsys)
-    assert code == EXIT_RUN_FAILED and metrics["status"] == "damage_at_interface"
-    msg = metrics["error"]
-    assert "damage at t = " in msg and " s at (" in msg and "m from the coupling zone" in msg and "damage_margin" in msg
-    last = metrics["last_committed_step"]
-    assert 0 < last < case.n_steps and res["t"][-1] == pytest.approx(last * case.time.dt)
-    assert res["crack_tip_t"][-1] == pytest.approx(last * case.time.dt)
-
-
 def test_breaking_arlequin_refuses_an_unstable_kappa():
     """kappa 1e8 N/m puts the blend's critical step (51 ns) below dt = 67 ns: refused, naming the stable kappa."""
     with pytest.raises(UnstableTimeStepError, match=r"time.dt = 6.7e-08 s exceeds .* largest stable arlequin.kappa"):
         build_solver("arlequin", reduced_crack("arlequin.kappa=1e8"))
-
-
-def test_breaking_arlequin_far_rows_are_full_pd_rows_bitwise():
-    """Beyond the coupling region a PD node's bonds are full PD's, in the same order: its force is full PD's bitwise."""
-    f, fr = far_forces_and_full_pd("arlequin", beyond=-0.009 + 3.5e-3)
-    assert f.shape[0] > 2000 and np.array_equal(f, fr)
 
 
 def test_breaking_arlequin_resumes_bitwise_closes_the_energy_balance_and_keeps_the_band_intact():

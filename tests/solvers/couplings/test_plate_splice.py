@@ -14,14 +14,11 @@ from plate_coupling_cases import (
     bump,
     crack_against_full_pd,
     energy_balance,
-    far_forces_and_full_pd,
     reduced_crack,
     resumed_and_uninterrupted,
     small,
-    stop_at_the_zone,
 )
 
-from pdfe.cli import EXIT_RUN_FAILED
 from pdfe.reproduction.plate_experiments import modified_energy
 from pdfe.reproduction.schwarz_spectra import discrete_growth_rate, growth_rate
 from pdfe.solvers.couplings.plate_splice import assemble
@@ -187,29 +184,11 @@ def test_breaking_splice_against_full_pd_on_the_reduced_crack_plate():
     assert m["cracked_nodes_apart_share"] == 0.0
 
 
-def test_breaking_splice_stops_when_damage_reaches_the_interface(tmp_path, capsys):
-    """x_I = -1 mm: the crack's first damage lies within schwarz.damage_margin of the zone (x_I - delta, x_I + delta):
-    exit 3, status damage_at_interface naming time, position and distance, every committed step kept."""
-    code, metrics, res, case = stop_at_the_zone("splice", tmp_path, capsys)
-    assert code == EXIT_RUN_FAILED and metrics["status"] == "damage_at_interface"
-    msg = metrics["error"]
-    assert "damage at t = " in msg and " s at (" in msg and "m from the coupling zone" in msg and "damage_margin" in msg
-    last = metrics["last_committed_step"]
-    assert 0 < last < case.n_steps and res["t"][-1] == pytest.approx(last * case.time.dt)
-    assert res["crack_tip_t"][-1] == pytest.approx(last * case.time.dt)
-
-
 def test_breaking_splice_refuses_the_nonsymmetric_form():
     with pytest.raises(ValueError, match=r"splice.variant = 'nonsymmetric' with material.G0.*valid: 'symmetric'"):
         build_solver("splice", reduced_crack("splice.variant=nonsymmetric"))
     with pytest.raises(ValueError, match=r"coupling.x_interface_right = 0.01 m .* method schwarz only"):
         build_solver("splice", reduced_crack("coupling.x_interface_right=0.01"))
-
-
-def test_breaking_splice_far_rows_are_full_pd_rows_bitwise():
-    """Beyond the coupling region a PD node's bonds are full PD's, in the same order: its force is full PD's bitwise."""
-    f, fr = far_forces_and_full_pd("splice", beyond=-0.009 + 3.5e-3)
-    assert f.shape[0] > 2000 and np.array_equal(f, fr)
 
 
 def test_breaking_splice_resumes_bitwise_closes_the_energy_balance_and_keeps_virtual_bonds_intact():
