@@ -10,6 +10,7 @@ import math
 import numpy as np
 
 from pdfe.cases import load_case
+from pdfe.reproduction.plate_experiments import bump_start, modified_energy, plate_solver
 
 DT = 1e-6
 TRANSIT = 0.04 / math.sqrt(1e9 / (7800 * (1 - 1 / 9)))  # one P-wave transit of the small plate (s)
@@ -38,10 +39,20 @@ def small(*extra, periodic=True, Lx=0.04, Ly=0.02, x_I=0.02):
     return load_case("plate_point_source", common + src + list(extra))
 
 
-def bump(x):
-    """u_x = 1e-6 m exp(-r^2 / (3 mm)^2) about (0.03, 0.01) m: waves at every angle from the PD side."""
-    r2 = (x[:, 0] - 0.03) ** 2 + (x[:, 1] - 0.01) ** 2
-    return np.column_stack([1e-6 * np.exp(-r2 / 0.003**2), 0 * x[:, 0]]).ravel()
+def invariant_drifts(model, name: str, transits: float = 100.0) -> tuple[float, float]:
+    """The small plate ``model`` stepped by velocity Verlet at DT from the bump start in PD for ``transits`` P-wave
+    transits: the largest relative deviations of its discrete invariant H (``modified_energy``) and of T + U, every
+    50 steps."""
+    s = plate_solver(model, DT, name=name, u0=bump_start(model.x))
+    h0, e0 = modified_energy(s, DT), s.energies()["total"]
+    hdev = edev = 0.0
+    for n in range(int(math.ceil(transits * TRANSIT / DT))):
+        s.step()
+        s.commit()
+        if n % 50 == 0:
+            hdev = max(hdev, abs(modified_energy(s, DT) / h0 - 1))
+            edev = max(edev, abs(s.energies()["total"] / e0 - 1))
+    return hdev, edev
 
 
 def reduced_crack(*extra):

@@ -11,20 +11,17 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from plate_coupling_cases import (
     DT,
-    TRANSIT,
-    bump,
     crack_against_full_pd,
     energy_balance,
+    invariant_drifts,
     reduced_crack,
     resumed_and_uninterrupted,
     small,
 )
 
-from pdfe.reproduction.plate_experiments import modified_energy
 from pdfe.reproduction.schwarz_spectra import growth_rate
 from pdfe.solvers.couplings.plate_arlequin import assemble, critical_dt, free_dofs, mean_alpha
 from pdfe.solvers.couplings.plate_arlequin_fracture import assemble_fracture
-from pdfe.solvers.integrators.central_difference import CentralDifferenceSolver
 from pdfe.solvers.integrators.stability import UnstableTimeStepError
 from pdfe.solvers.plate.pmb import NO_FAIL
 from pdfe.solvers.registry import build_solver
@@ -127,26 +124,7 @@ def test_spectrum_real_and_stable(dx_fe):
 def test_energy_conserved_over_100_transits(dx_fe):
     """Bump start in PD, free edges, 100 P transits (10.5 ms): the velocity-Verlet invariant constant to
     1e-12 (round-off: K is symmetric), T + U within its O((w dt)^2) oscillation of 1 %, no drift."""
-    m = assemble(small(f"fe.dx={dx_fe}", periodic=False))
-    s = CentralDifferenceSolver(
-        kind="pd",
-        name="arlequin",
-        x=m.x,
-        mass=m.mass,
-        stiffness=m.stiffness,
-        dt=DT,
-        fixed=m.fixed_dofs,
-        u0=bump(m.x),
-        dt_critical=math.inf,
-    )
-    h0, e0 = modified_energy(s, DT), s.energies()["total"]
-    hdev = edev = 0.0
-    for n in range(int(math.ceil(100 * TRANSIT / DT))):
-        s.step()
-        s.commit()
-        if n % 50 == 0:
-            hdev = max(hdev, abs(modified_energy(s, DT) / h0 - 1))
-            edev = max(edev, abs(s.energies()["total"] / e0 - 1))
+    hdev, edev = invariant_drifts(assemble(small(f"fe.dx={dx_fe}", periodic=False)), "arlequin")
     assert hdev < 1e-12
     assert edev < 0.01
 

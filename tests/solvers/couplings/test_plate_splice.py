@@ -10,16 +10,14 @@ import pytest
 import scipy.sparse.linalg as spla
 from plate_coupling_cases import (
     DT,
-    TRANSIT,
-    bump,
     crack_against_full_pd,
     energy_balance,
+    invariant_drifts,
     reduced_crack,
     resumed_and_uninterrupted,
     small,
 )
 
-from pdfe.reproduction.plate_experiments import modified_energy
 from pdfe.reproduction.schwarz_spectra import discrete_growth_rate, growth_rate
 from pdfe.solvers.couplings.plate_splice import assemble
 from pdfe.solvers.couplings.plate_splice_fracture import assemble_fracture
@@ -140,25 +138,7 @@ def test_time_domain_growth_matches_the_spectrum():
 def test_symmetric_form_conserves_energy_over_100_transits(dx_fe):
     """Bump start in PD, free edges, 100 P transits: the symmetric splice's velocity-Verlet invariant is constant
     to 1e-12 (K symmetric); the paper's form is not energy-conserving (the spectrum above)."""
-    m = assemble(small(f"fe.dx={dx_fe}", periodic=False), "symmetric")
-    s = CentralDifferenceSolver(
-        kind="pd",
-        name="splice",
-        x=m.x,
-        mass=m.mass,
-        stiffness=m.stiffness,
-        dt=DT,
-        fixed=m.fixed_dofs,
-        u0=bump(m.x),
-        dt_critical=math.inf,
-    )
-    h0 = modified_energy(s, DT)
-    hdev = 0.0
-    for n in range(int(math.ceil(100 * TRANSIT / DT))):
-        s.step()
-        s.commit()
-        if n % 50 == 0:
-            hdev = max(hdev, abs(modified_energy(s, DT) / h0 - 1))
+    hdev, _ = invariant_drifts(assemble(small(f"fe.dx={dx_fe}", periodic=False), "symmetric"), "splice")
     assert hdev < 1e-12
 
 
