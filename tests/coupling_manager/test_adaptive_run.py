@@ -9,6 +9,7 @@ import signal
 
 import numpy as np
 import pytest
+from crack_plates import CRACK_PLATE, LOAD_4MPA
 
 import pdfe
 from pdfe.cases import load_case
@@ -16,13 +17,8 @@ from pdfe.cli import main
 
 #: the reduced plate of test_adaptive.py: 40 x 16 mm, 4 MPa, the band starting as [-6, 3] mm around the notch tip
 REDUCED = [
-    "geometry.Lx=0.04",
-    "geometry.Ly=0.016",
-    "geometry.origin=[-0.02,-0.008]",
-    "cracks=[{x0=-0.02,y0=0.0,x1=0.0,y1=0.0}]",
-    "time.t_end=1.2e-5",
-    "time.snapshot_times=[6e-6,1.2e-5]",
-    "loading.tractions=[{edge='top',sigma=4e6},{edge='bottom',sigma=4e6}]",
+    *CRACK_PLATE,
+    LOAD_4MPA,
     "coupling.x_interface=-0.006",
     "coupling.x_interface_right=0.003",
     "schwarz.adaptive=true",

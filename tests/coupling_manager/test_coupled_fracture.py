@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+from crack_plates import REDUCED_CRACK
 
 import pdfe
 from pdfe.cases import load_case
@@ -13,16 +14,7 @@ from pdfe.cli import EXIT_BAD_INPUT, EXIT_RUN_FAILED, main
 
 #: SPEC's plate reduced to 40 x 16 mm (the notch to the centre; 4 MPa: the crack starts at 2.3 us, branches at
 #: 9.8 us), x_I = -10 mm: PD on 72 % of the nodes
-REDUCED = [
-    "geometry.Lx=0.04",
-    "geometry.Ly=0.016",
-    "geometry.origin=[-0.02,-0.008]",
-    "cracks=[{x0=-0.02,y0=0.0,x1=0.0,y1=0.0}]",
-    "time.t_end=1.2e-5",
-    "time.snapshot_times=[6e-6,1.2e-5]",
-    "coupling.x_interface=-0.01",
-    "loading.tractions=[{edge='top',sigma=4e6},{edge='bottom',sigma=4e6}]",
-]
+REDUCED = REDUCED_CRACK
 SHORT = ["time.t_end=4e-6", "time.snapshot_times=[2e-6,4e-6]"]
 
 

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from crack_plates import REDUCED_CRACK
 
 from pdfe.cases import CaseError, load_case
 from pdfe.coupling_manager.api import RunFailed, run
@@ -19,16 +20,7 @@ from pdfe.coupling_manager.crack_metrics import rayleigh_speed
 from pdfe.solvers.registry import solver_kinds
 
 FAULTS = Path(__file__).resolve().parents[1] / "faults"
-SMALL = [
-    "geometry.Lx=0.04",
-    "geometry.Ly=0.016",
-    "geometry.origin=[-0.02,-0.008]",
-    "cracks=[{x0=-0.02,y0=0.0,x1=0.0,y1=0.0}]",
-    "time.t_end=1.2e-5",
-    "time.snapshot_times=[6e-6,1.2e-5]",
-    "coupling.x_interface=-0.01",
-    "loading.tractions=[{edge='top',sigma=4e6},{edge='bottom',sigma=4e6}]",
-]
+SMALL = REDUCED_CRACK
 
 
 @pytest.fixture(scope="module")

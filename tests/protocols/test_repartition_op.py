@@ -4,6 +4,7 @@ bitwise what solvers/plate/repartition.py does in process; every refusal named a
 
 import numpy as np
 import pytest
+from crack_plates import CRACK_PLATE, LOAD_4MPA
 
 from pdfe.cases import load_case
 from pdfe.protocols import messages as m
@@ -14,17 +15,7 @@ from pdfe.solvers.plate import repartition as rp
 from pdfe.solvers.registry import build_solver
 
 #: the reduced crack-branching plate (40 x 16 mm, 4 MPa) with a PD band [-10, 0] mm, 40 steps in: breaking started
-BAND = [
-    "geometry.Lx=0.04",
-    "geometry.Ly=0.016",
-    "geometry.origin=[-0.02,-0.008]",
-    "cracks=[{x0=-0.02,y0=0.0,x1=0.0,y1=0.0}]",
-    "time.t_end=1.2e-5",
-    "time.snapshot_times=[6e-6,1.2e-5]",
-    "coupling.x_interface=-0.01",
-    "coupling.x_interface_right=0.0",
-    "loading.tractions=[{edge='top',sigma=4e6},{edge='bottom',sigma=4e6}]",
-]
+BAND = [*CRACK_PLATE, "coupling.x_interface=-0.01", "coupling.x_interface_right=0.0", LOAD_4MPA]
 STEPS = 40
 TRANSFER = ("elements", "conn", "nodes", "u", "v", "a")
 

@@ -8,6 +8,7 @@ REDUCED (40 x 16 mm, 4 MPa), for methods arlequin and splice against full PD on 
 import math
 
 import numpy as np
+from crack_plates import REDUCED_CRACK
 
 from pdfe.cases import load_case
 from pdfe.reproduction.plate_experiments import bump_start, modified_energy, plate_solver
@@ -15,18 +16,7 @@ from pdfe.reproduction.plate_experiments import bump_start, modified_energy, pla
 DT = 1e-6
 TRANSIT = 0.04 / math.sqrt(1e9 / (7800 * (1 - 1 / 9)))  # one P-wave transit of the small plate (s)
 
-#: SPEC's crack-branching plate reduced to 40 x 16 mm (the notch to the centre; 4 MPa: the crack starts at 2.3 us,
-#: branches at 9.4-9.8 us), x_I = -10 mm (the same overrides as tests/coupling_manager/test_coupled_fracture.py)
-REDUCED_CRACK = [
-    "geometry.Lx=0.04",
-    "geometry.Ly=0.016",
-    "geometry.origin=[-0.02,-0.008]",
-    "cracks=[{x0=-0.02,y0=0.0,x1=0.0,y1=0.0}]",
-    "time.t_end=1.2e-5",
-    "time.snapshot_times=[6e-6,1.2e-5]",
-    "coupling.x_interface=-0.01",
-    "loading.tractions=[{edge='top',sigma=4e6},{edge='bottom',sigma=4e6}]",
-]
+#: the reduced crack plate (tests/crack_plates.py's REDUCED_CRACK, x_I = -10 mm) run to 4 us only
 SHORT_CRACK = ["time.t_end=4e-6", "time.snapshot_times=[2e-6,4e-6]"]
 
 

@@ -3,6 +3,7 @@ geometry, mass, tractions, the notch in both models, the patch test, the critica
 
 import numpy as np
 import pytest
+from crack_plates import REDUCED_CRACK
 
 from pdfe.cases import load_case
 from pdfe.solvers.couplings.fracture_junction import build_fracture_junction, fracture_layout, fracture_sides
@@ -10,16 +11,7 @@ from pdfe.solvers.plate.pd import dofs_of
 from pdfe.solvers.plate.pmb import BROKEN, NO_FAIL
 
 #: SPEC's plate reduced to 40 x 16 mm (the notch to the centre, 4 MPa so that it breaks early), x_I = -10 mm
-REDUCED = [
-    "geometry.Lx=0.04",
-    "geometry.Ly=0.016",
-    "geometry.origin=[-0.02,-0.008]",
-    "cracks=[{x0=-0.02,y0=0.0,x1=0.0,y1=0.0}]",
-    "time.t_end=1.2e-5",
-    "time.snapshot_times=[6e-6,1.2e-5]",
-    "coupling.x_interface=-0.01",
-    "loading.tractions=[{edge='top',sigma=4e6},{edge='bottom',sigma=4e6}]",
-]
+REDUCED = REDUCED_CRACK
 
 
 def reduced(*extra):

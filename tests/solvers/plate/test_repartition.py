@@ -5,6 +5,7 @@ nothing on either side."""
 
 import numpy as np
 import pytest
+from crack_plates import REDUCED_CRACK
 
 from pdfe.cases import load_case
 from pdfe.coupling_manager.plate_coupling import coincident_pairs
@@ -14,16 +15,7 @@ from pdfe.solvers.plate import repartition as rp
 from pdfe.solvers.registry import build_solver
 
 #: SPEC's plate reduced to 40 x 16 mm (as tests/solvers/couplings/test_fracture_junction.py), x_I = -10 mm
-REDUCED = [
-    "geometry.Lx=0.04",
-    "geometry.Ly=0.016",
-    "geometry.origin=[-0.02,-0.008]",
-    "cracks=[{x0=-0.02,y0=0.0,x1=0.0,y1=0.0}]",
-    "time.t_end=1.2e-5",
-    "time.snapshot_times=[6e-6,1.2e-5]",
-    "coupling.x_interface=-0.01",
-    "loading.tractions=[{edge='top',sigma=4e6},{edge='bottom',sigma=4e6}]",
-]
+REDUCED = REDUCED_CRACK
 #: the reduced plate (40 x 16 mm), elastic (G0 very large, no notch), the top edge pulled by a step traction: a
 #: wave crosses the band [x_I, x_Ib] = [-10, 0] mm, whose right interface moves to 6 mm after N steps
 WAVE = REDUCED + [

@@ -2,22 +2,14 @@
 bitwise, breaking included; its early output is the next step's; a resumed solver continues bitwise."""
 
 import numpy as np
+from crack_plates import REDUCED_CRACK
 
 from pdfe.cases import load_case
 from pdfe.protocols.lifecycle import capabilities
 from pdfe.solvers.plate.factory import ZONE_IN, ZONE_OUT
 from pdfe.solvers.registry import build_solver
 
-REDUCED = [
-    "geometry.Lx=0.04",
-    "geometry.Ly=0.016",
-    "geometry.origin=[-0.02,-0.008]",
-    "cracks=[{x0=-0.02,y0=0.0,x1=0.0,y1=0.0}]",
-    "time.t_end=1.2e-5",
-    "time.snapshot_times=[6e-6,1.2e-5]",
-    "coupling.x_interface=-0.01",
-    "loading.tractions=[{edge='top',sigma=4e6},{edge='bottom',sigma=4e6}]",
-]
+REDUCED = REDUCED_CRACK
 
 
 def pd_side():
