@@ -62,7 +62,7 @@ class CoupledFractureSolver(FractureSolver):
         if self.pmb_node.shape != (n // self.dim,):
             raise ValueError(f"{self.name}: pmb_node must give one PMB node (or -1) per solver node")
 
-    def _internal(self, u: np.ndarray, st_out: np.ndarray, f: np.ndarray) -> tuple[float, float, int]:
+    def _force_into(self, u: np.ndarray, st_out: np.ndarray, f: np.ndarray) -> tuple[float, float, int]:
         """f(u) (N) into ``f``, the bond states after breaking into ``st_out``: (strain J, dissipated J, broken)."""
         up, fp, lin = self._up, self._fp, self._lin
         up.fill(0.0)
@@ -77,24 +77,8 @@ class CoupledFractureSolver(FractureSolver):
     def pmb_force(self, u: np.ndarray) -> np.ndarray:
         """Internal forces (N, flat) at displacement u (m) with the committed bonds; breaks nothing."""
         f = np.empty(u.size)
-        self._internal(np.ascontiguousarray(u, dtype=float), self._st_c.copy(), f)
+        self._force_into(np.ascontiguousarray(u, dtype=float), self._st_c.copy(), f)
         return f
-
-    def _accel(self, s, interior_done: bool = False) -> None:
-        """a = M^-1 (f_ext + f(u)) (m/s^2) on free dofs; breaking into the trial states, the strain energy (J)."""
-        trial = s is self._tr
-        if self._f_int is None:
-            self._f_int = np.empty(s.u.size)
-        e, d, b = self._internal(s.u, self._st_tr if trial else self._st_c, self._f_int)
-        if trial:
-            self._diss_tr, self._nbr_tr = self._diss_c + d, self._nbr_c + b
-        else:
-            self._diss_c, self._nbr_c = self._diss_c + d, self._nbr_c + b
-        np.negative(self._f_int, out=self._f)
-        s.strain = e
-        if self.f_ext is not None:
-            np.subtract(self._f, self.f_ext, out=self._f)
-        np.multiply(self._f, self._neg_inv_m, out=s.a)
 
     def damage(self) -> np.ndarray:
         """phi (-) per node of this solver: its PMB node's (every bond of that node counted, virtual ends too), 0

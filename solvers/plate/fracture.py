@@ -83,7 +83,7 @@ class FractureSolver(ExplicitForceSolver):
         out = self._st_tr if trial else self._st_c
         if self._f_int is None:
             self._f_int = np.empty(s.u.size)
-        e, d, b = self.pmb.evaluate(s.u, self._st_c, out, self._f_int)
+        e, d, b = self._force_into(s.u, out, self._f_int)
         if trial:
             self._diss_tr, self._nbr_tr = self._diss_c + d, self._nbr_c + b
         else:
@@ -93,6 +93,12 @@ class FractureSolver(ExplicitForceSolver):
         if self.f_ext is not None:
             np.subtract(self._f, self.f_ext, out=self._f)
         np.multiply(self._f, self._neg_inv_m, out=s.a)
+
+    def _force_into(self, u: np.ndarray, st_out: np.ndarray, f: np.ndarray) -> tuple[float, float, int]:
+        """f_PMB(u) (N) into ``f`` from the committed bond states, the states after breaking into ``st_out``:
+        (strain J of the bonds intact after it, dissipated J, bonds broken). A solver whose force has more than the
+        PMB's (a coupling's linear part, maps to the PMB's nodes) overrides this, not :meth:`_accel`."""
+        return self.pmb.evaluate(u, self._st_c, st_out, f)
 
     # -- lifecycle: the states go with the step ----------------------------------------------
     def commit(self) -> None:
