@@ -11,7 +11,6 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from plate_coupling_cases import (
     DT,
-    crack_against_full_pd,
     energy_balance,
     invariant_drifts,
     reduced_crack,
@@ -154,21 +153,6 @@ def test_refusals_name_the_field():
 
 
 # -- breaking bonds (material.G0): solvers/couplings/plate_arlequin_fracture.py ---------------------------------------
-def test_breaking_arlequin_against_full_pd_on_the_reduced_crack_plate():
-    """SPEC "Fracture" targets on the reduced plate (band [-11.33, -9.33] mm, kappa 2e7 N/m): the tip within one delta
-    of full PD's at every 0.5 us sample (measured 0.33 mm), initiation at the same sample, branching within 1 us
-    (measured one sample, 0.47 us, earlier), the bonds broken by the load within 3 % (2,393 against 2,419), no
-    cracked node farther than delta from full PD's."""
-    m, ev, ref, case = crack_against_full_pd("arlequin")
-    assert m["status"] == "ok" and m["coupling_zone"] == pytest.approx([-0.01133333, -0.00933333], abs=1e-8)
-    assert m["crack_branching_time"] == ev["branching"] and m["broken_bonds"] == ev["broken"]
-    assert m["crack_tip_difference_max"] <= case.delta
-    assert ev["initiation"] == ref["initiation"]
-    assert abs(ev["branching"] - ref["branching"]) <= 1e-6
-    assert abs(ev["broken"] / ref["broken"] - 1) < 0.03
-    assert m["cracked_nodes_apart_share"] == 0.0
-
-
 def nofail_rows(model):
     """Bonds with an end in the no-fail rows within delta of the loaded edges (the case's pd.no_fail_edges)."""
     from pdfe.solvers.plate.fracture_case import no_fail_nodes

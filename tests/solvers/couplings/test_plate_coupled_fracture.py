@@ -1,13 +1,33 @@
 """What the two breaking monolithic plate couplings share (docs/fracture.md section 10), for each of Arlequin and
-Splice on the reduced crack plate: the damage_at_interface stop and full PD's force beyond the coupling region.
-The method-specific checks (against full PD, refusals, the energy balance and the intact coupling bonds) are in
-test_plate_arlequin.py and test_plate_splice.py."""
+Splice on the reduced crack plate: SPEC "Fracture"'s targets against full PD on the same grid, the
+damage_at_interface stop, full PD's force beyond the coupling region. The method-specific checks (refusals, the
+energy balance and the intact coupling bonds) are in test_plate_arlequin.py and test_plate_splice.py."""
 
 import numpy as np
 import pytest
-from plate_coupling_cases import far_forces_and_full_pd, stop_at_the_zone
+from plate_coupling_cases import crack_against_full_pd, far_forces_and_full_pd, stop_at_the_zone
 
 from pdfe.cli import EXIT_RUN_FAILED
+
+
+@pytest.mark.parametrize(
+    "method,zone",
+    [("arlequin", [-0.011333333, -0.009333333]), ("splice", [-0.011, -0.009])],  # the band; (x_I - delta, x_I + delta)
+)
+def test_breaking_coupling_against_full_pd_on_the_reduced_crack_plate(method, zone):
+    """SPEC "Fracture" targets on the reduced plate (x_I = -10 mm; Arlequin's band [-11.33, -9.33] mm, kappa 2e7 N/m;
+    the symmetric splice): the tip within one delta of full PD's at every 0.5 us sample (measured: Arlequin 0.33 mm,
+    Splice equal at every sample), initiation at the same sample, branching within 1 us (Arlequin one sample, 0.47
+    us, earlier; Splice the same sample), the bonds broken by the load within 3 % (2,393 and 2,401 against 2,419),
+    no cracked node farther than delta from full PD's."""
+    m, ev, ref, case = crack_against_full_pd(method)
+    assert m["status"] == "ok" and m["coupling_zone"] == pytest.approx(zone, abs=1e-8)
+    assert m["crack_branching_time"] == ev["branching"] and m["broken_bonds"] == ev["broken"]
+    assert m["crack_tip_difference_max"] <= case.delta
+    assert ev["initiation"] == ref["initiation"]
+    assert abs(ev["branching"] - ref["branching"]) <= 1e-6
+    assert abs(ev["broken"] / ref["broken"] - 1) < 0.03
+    assert m["cracked_nodes_apart_share"] == 0.0
 
 
 @pytest.mark.parametrize("method", ["arlequin", "splice"])

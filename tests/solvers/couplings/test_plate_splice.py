@@ -10,7 +10,6 @@ import pytest
 import scipy.sparse.linalg as spla
 from plate_coupling_cases import (
     DT,
-    crack_against_full_pd,
     energy_balance,
     invariant_drifts,
     reduced_crack,
@@ -150,20 +149,6 @@ def test_refusals_name_the_field():
 
 
 # -- breaking bonds (material.G0): solvers/couplings/plate_splice_fracture.py -----------------------------------------
-def test_breaking_splice_against_full_pd_on_the_reduced_crack_plate():
-    """SPEC "Fracture" targets on the reduced plate (x_I = -10 mm, the symmetric splice): the tip within one delta of
-    full PD's at every 0.5 us sample (measured: equal at every sample), initiation and branching at the same sample,
-    the bonds broken by the load within 3 % (2,401 against 2,419), no cracked node farther than delta from full PD's."""
-    m, ev, ref, case = crack_against_full_pd("splice")
-    assert m["status"] == "ok" and m["coupling_zone"] == pytest.approx([-0.011, -0.009], abs=1e-12)
-    assert m["crack_branching_time"] == ev["branching"] and m["broken_bonds"] == ev["broken"]
-    assert m["crack_tip_difference_max"] <= case.delta
-    assert ev["initiation"] == ref["initiation"]
-    assert abs(ev["branching"] - ref["branching"]) <= 1e-6
-    assert abs(ev["broken"] / ref["broken"] - 1) < 0.03
-    assert m["cracked_nodes_apart_share"] == 0.0
-
-
 def test_breaking_splice_refuses_the_nonsymmetric_form():
     with pytest.raises(ValueError, match=r"splice.variant = 'nonsymmetric' with material.G0.*valid: 'symmetric'"):
         build_solver("splice", reduced_crack("splice.variant=nonsymmetric"))
