@@ -152,7 +152,8 @@ def plot_pd_region(r: Result, out: Path | None, name: str) -> list[Path]:
         handles, labels = handles + h, labels + lab
     fig.legend(handles, labels, loc="outside lower center", ncol=2, fontsize=LEGEND_FONTSIZE, frameon=False)
     fig.suptitle(
-        f"{case.name} / {r.metrics.get('method', '')}, adaptive: {len(outlines) - 1} adaptations; {grid_text(case)}",
+        f"{case.name} / {r.metrics.get('method', '')}, adaptive: {len(outlines) - 1} "
+        f"adaptation{'' if len(outlines) == 2 else 's'}; {grid_text(case)}",
         fontsize=SMALL_FONTSIZE,
     )
     return _save(fig, out, name)
