@@ -1,5 +1,8 @@
 """Shared fixtures: an isolated reference cache per test session, a small case of each dimension."""
 
+import os
+from pathlib import Path
+
 import pytest
 
 
@@ -55,3 +58,21 @@ def small_case():
         return load_case(name, overrides + list(extra))
 
     return make
+
+
+#: the fault kind (a solver that fails on purpose at a given step): tests/faults/pdfe_faults.py
+FAULTS = Path(__file__).resolve().parent / "faults"
+
+
+@pytest.fixture
+def faulty(monkeypatch):
+    """``faulty("<kind>:<action>@<step>")``: the fault kind ``faulty`` registered for this process and the solver
+    processes it launches, failing as the spec says (tests/faults/pdfe_faults.py); give ``pd="faulty"`` or
+    ``fe="faulty"`` (or the method ``faulty``) to the run."""
+    from pdfe.solvers.registry import solver_kinds
+
+    monkeypatch.syspath_prepend(str(FAULTS))
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(FAULTS), os.environ.get("PYTHONPATH", "")]))
+    solver_kinds.cache_clear()
+    yield lambda spec: monkeypatch.setenv("PDFE_FAULT", spec)
+    solver_kinds.cache_clear()

@@ -311,37 +311,27 @@ def test_seeded_fuzzing_of_the_moves_only_ever_refuses_them(stopped):
     assert refused >= 200
 
 
-def test_a_solver_process_killed_after_moves_is_named_and_the_run_resumes_bitwise(both, tmp_path, monkeypatch):
+def test_a_solver_process_killed_after_moves_is_named_and_the_run_resumes_bitwise(both, tmp_path, faulty):
     """The PD solver process SIGKILLed when it is about to commit step 100 (after the moves at 32 and 76: its
     solver is the rebuilt band's, its fault kept through both moves): the run ends naming it, every step both
     committed is kept with the restart file of step 80, and ``--resume`` (fresh processes, the two moves replayed)
     ends bitwise where the uninterrupted run ends. The fault is an event (the commit of a step), never a timing."""
-    from pathlib import Path
-
     from pdfe.coupling_manager.api import RunFailed
     from pdfe.coupling_manager.results import read_result
-    from pdfe.solvers.registry import solver_kinds
 
-    faults = Path(__file__).resolve().parents[1] / "faults"
-    monkeypatch.syspath_prepend(str(faults))
-    monkeypatch.setenv("PYTHONPATH", str(faults))
-    solver_kinds.cache_clear()
-    monkeypatch.setenv("PDFE_FAULT", "pd:die@100")
+    faulty("pd:die@100")
     d = tmp_path / "run"
-    try:
-        with pytest.raises(RunFailed) as err:
-            pdfe.run(reduced(), "schwarz", transport={"solvers": "processes"}, pd="faulty", out=d, checkpoint_every=40)
-        m = read_result(d).metrics
-        assert "solver 'pd'" in str(err.value) and "killed by SIGKILL" in str(err.value)
-        assert m["status"] == "failed" and m["last_committed_step"] in (98, 99)
-        assert [a["step"] for a in m["adaptations"]] == [32, 76]
-        with np.load(d / "checkpoint.npz") as z:
-            assert json.loads(str(z["meta"]))["step"] == 80
-        monkeypatch.setenv("PDFE_FAULT", "pd:die@100000")
-        resumed = pdfe.run(
-            reduced(), "schwarz", transport={"solvers": "processes"}, pd="faulty", out=d, overwrite=True, resume=d
-        )
-    finally:
-        solver_kinds.cache_clear()
+    with pytest.raises(RunFailed) as err:
+        pdfe.run(reduced(), "schwarz", transport={"solvers": "processes"}, pd="faulty", out=d, checkpoint_every=40)
+    m = read_result(d).metrics
+    assert "solver 'pd'" in str(err.value) and "killed by SIGKILL" in str(err.value)
+    assert m["status"] == "failed" and m["last_committed_step"] in (98, 99)
+    assert [a["step"] for a in m["adaptations"]] == [32, 76]
+    with np.load(d / "checkpoint.npz") as z:
+        assert json.loads(str(z["meta"]))["step"] == 80
+    faulty("pd:die@100000")
+    resumed = pdfe.run(
+        reduced(), "schwarz", transport={"solvers": "processes"}, pd="faulty", out=d, overwrite=True, resume=d
+    )
     assert resumed.metrics["resumed_from_step"] == 80 and resumed.metrics["status"] == "ok"
     _same_run(both["processes"][0], resumed)

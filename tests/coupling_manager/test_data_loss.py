@@ -21,9 +21,7 @@ from pdfe.cli import EXIT_BAD_INPUT, main
 from pdfe.coupling_manager.api import RunFailed, run
 from pdfe.coupling_manager.results import read_result
 from pdfe.protocols.transport.security import RUN_DIR_PREFIX, SOLVER_DIR_PREFIX, process_dir
-from pdfe.solvers.registry import solver_kinds
 
-FAULTS = Path(__file__).resolve().parents[1] / "faults"
 #: the small bar of tests/conftest.py: 2667 steps
 SMALL = [
     "fe.dx=1e-3",
@@ -37,17 +35,13 @@ SETS = sum((["--set", s] for s in SMALL), [])
 
 
 @pytest.fixture
-def faulty(monkeypatch, tmp_path):
-    """The fault kind for this process and the solver processes it launches; a private temp dir for both."""
+def faulty(faulty, monkeypatch, tmp_path):
+    """The fault kind (tests/conftest.py's ``faulty``) with a private temp dir for this process and its solvers."""
     tmp = tmp_path / "tmp"
     tmp.mkdir()
     monkeypatch.setenv("TMPDIR", str(tmp))
     monkeypatch.setattr(tempfile, "tempdir", None)
-    monkeypatch.syspath_prepend(str(FAULTS))
-    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(FAULTS), os.environ.get("PYTHONPATH", "")]))
-    solver_kinds.cache_clear()
-    yield lambda spec: monkeypatch.setenv("PDFE_FAULT", spec)
-    solver_kinds.cache_clear()
+    return faulty
 
 
 def _pdfe(*args: str, env: dict) -> subprocess.Popen:

@@ -15,9 +15,7 @@ import pytest
 from pdfe.cases import load_case
 from pdfe.coupling_manager.api import RunFailed, run
 from pdfe.coupling_manager.results import read_result
-from pdfe.solvers.registry import solver_kinds
 
-FAULTS = Path(__file__).resolve().parents[1] / "faults"
 #: 16,000 steps; a snapshot before any restart point and one at the end (after it)
 CASE = ["time.t_end=2.4e-3", "time.snapshot_times=[1.5e-4, 2.4e-3]", "metrics.tip_windows=[]"]
 
@@ -26,16 +24,6 @@ CASE = ["time.t_end=2.4e-3", "time.snapshot_times=[1.5e-4, 2.4e-3]", "metrics.ti
 def whole_bar(tmp_path_factory):
     """The uninterrupted run of CASE (solver processes, no restart files): what every resumed bar run must equal."""
     return run(load_case("free_vibration", CASE), "schwarz", out=tmp_path_factory.mktemp("whole") / "r")
-
-
-@pytest.fixture
-def faulty(monkeypatch):
-    """The fault kind registered for this process and the solver processes it launches."""
-    monkeypatch.syspath_prepend(str(FAULTS))
-    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(FAULTS), os.environ.get("PYTHONPATH", "")]))
-    solver_kinds.cache_clear()
-    yield lambda spec: monkeypatch.setenv("PDFE_FAULT", spec)
-    solver_kinds.cache_clear()
 
 
 def _children() -> list[int]:

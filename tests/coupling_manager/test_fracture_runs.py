@@ -7,8 +7,6 @@ runs and branches within seconds; the full SPEC plate at m = 3 runs in CI too (a
 from __future__ import annotations
 
 import math
-import os
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,9 +15,7 @@ from crack_plates import REDUCED_CRACK
 from pdfe.cases import CaseError, load_case
 from pdfe.coupling_manager.api import RunFailed, run
 from pdfe.coupling_manager.crack_metrics import rayleigh_speed
-from pdfe.solvers.registry import solver_kinds
 
-FAULTS = Path(__file__).resolve().parents[1] / "faults"
 SMALL = REDUCED_CRACK
 
 
@@ -57,15 +53,6 @@ def test_the_crack_is_symmetric_about_the_notch_line(small_pd):
     key = {(round(px * 1e6), round(py * 1e6)): k for k, (px, py) in enumerate(x)}
     mirror = np.array([key[(round(px * 1e6), round(-py * 1e6))] for px, py in x])
     np.testing.assert_allclose(phi, phi[mirror], atol=1e-12)
-
-
-@pytest.fixture
-def faulty(monkeypatch):
-    monkeypatch.syspath_prepend(str(FAULTS))
-    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(FAULTS), os.environ.get("PYTHONPATH", "")]))
-    solver_kinds.cache_clear()
-    yield lambda spec: monkeypatch.setenv("PDFE_FAULT", spec)
-    solver_kinds.cache_clear()
 
 
 def test_a_resumed_fracture_run_equals_the_uninterrupted_one_bit_for_bit(tmp_path, faulty, small_pd):

@@ -4,7 +4,6 @@ step before it kept, nothing after. Faults come from the fault kind at a given s
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
@@ -15,19 +14,8 @@ from pdfe.cli import main
 from pdfe.coupling_manager import stability
 from pdfe.coupling_manager.api import RunFailed, run
 from pdfe.coupling_manager.results import read_result
-from pdfe.solvers.registry import solver_kinds
 
-FAULTS = Path(__file__).resolve().parents[1] / "faults"
 CASE = ["time.t_end=3e-4", "time.snapshot_times=[1e-4, 2.5e-4]", "metrics.tip_windows=[]"]  # 2,000 steps
-
-
-@pytest.fixture
-def faulty(monkeypatch):
-    monkeypatch.syspath_prepend(str(FAULTS))
-    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(FAULTS), os.environ.get("PYTHONPATH", "")]))
-    solver_kinds.cache_clear()
-    yield lambda spec: monkeypatch.setenv("PDFE_FAULT", spec)
-    solver_kinds.cache_clear()
 
 
 def _unstable(out: Path, before: int) -> dict:

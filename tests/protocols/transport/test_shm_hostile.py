@@ -19,8 +19,6 @@ from pdfe.protocols.transport.shm_link import ShmPeerLink, shm_available
 
 pytestmark = pytest.mark.skipif(not shm_available(), reason="needs Linux with sealed memory files and a memory fence")
 
-FAULTS = Path(__file__).resolve().parents[2] / "faults"
-
 
 def test_the_wake_up_socket_is_bound_before_the_segment_name_is_visible(monkeypatch):
     """A squatter that learns the name the moment the segment exists (/proc/net/unix lists it from the bind on)
@@ -91,17 +89,6 @@ def test_a_full_backlog_gives_peer_timeout_not_a_hang():
         for s in fillers:
             s.close()
         link.close()
-
-
-@pytest.fixture
-def faulty(monkeypatch):
-    from pdfe.solvers.registry import solver_kinds
-
-    monkeypatch.syspath_prepend(str(FAULTS))
-    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(FAULTS), os.environ.get("PYTHONPATH", "")]))
-    solver_kinds.cache_clear()
-    yield lambda spec: monkeypatch.setenv("PDFE_FAULT", spec)
-    solver_kinds.cache_clear()
 
 
 @pytest.mark.parametrize(
