@@ -235,26 +235,12 @@ def repartition_pair(sw, n: int, target: float):
 
 
 def match_rows(x_new: np.ndarray, x_old: np.ndarray, tol: float) -> np.ndarray:
-    """For each point of ``x_new`` [n, 2] (m) the index of the point of ``x_old`` at the same place (within
-    ``tol`` m; points listed twice matched by their occurrence, first with first), -1 where there is none."""
+    """For each node of ``x_new`` [n, dim] (m) the index of the node of ``x_old`` at the same place and occurrence,
+    -1 where there is none: :func:`pdfe.solvers.matching.match_occurrences`, the matching a move's state mapping
+    uses, for the recorder's snapshots of a moved band (the run loops import no solver module)."""
+    from pdfe.solvers.matching import match_occurrences
 
-    def keyed(x):
-        q = np.round(x / tol).astype(np.int64)
-        k = q[:, 0] * (1 << 31) + q[:, 1]
-        order = np.argsort(k, kind="stable")
-        ks = k[order]
-        first = np.r_[True, ks[1:] != ks[:-1]]
-        start = np.maximum.accumulate(np.where(first, np.arange(ks.size), 0))
-        occ = np.empty(k.size, dtype=np.int64)
-        occ[order] = np.arange(ks.size) - start
-        return k * 8 + np.minimum(occ, 7)
-
-    kn, ko = keyed(np.asarray(x_new, dtype=float)), keyed(np.asarray(x_old, dtype=float))
-    order = np.argsort(ko)
-    pos = np.clip(np.searchsorted(ko[order], kn), 0, max(ko.size - 1, 0))
-    if not ko.size:
-        return np.full(kn.size, -1, dtype=np.int64)
-    return np.where(ko[order][pos] == kn, order[pos], -1)
+    return match_occurrences(x_new, x_old, tol)
 
 
 class Adapter:

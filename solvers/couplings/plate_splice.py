@@ -33,6 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from pdfe.solvers.matching import match_nodes
 from pdfe.solvers.plate.fe import FEPlate, build_fe_plate
 from pdfe.solvers.plate.pd import (
     calibration_multiplier,
@@ -76,16 +77,6 @@ class PlateSpliceModel:
         return np.arange(self.n_fe, self.x.shape[0])
 
 
-def _match(a: np.ndarray, b: np.ndarray, tol: float) -> np.ndarray:
-    """For every point of ``a`` [n, dim] the index of the coincident point of ``b`` (RuntimeError if none)."""
-    from scipy.spatial import cKDTree
-
-    d, i = cKDTree(b).query(a)
-    if np.any(d > tol):
-        raise RuntimeError("splice plate: an FE node of the column x_I has no PD node")
-    return i
-
-
 def assemble(case, variant: str | None = None) -> PlateSpliceModel:
     """The spliced plate's lumped mass (kg) and stiffness (N/m) (see the module docstring)."""
     g, mat, pd = case.geometry, case.material, case.pd
@@ -123,7 +114,10 @@ def assemble(case, variant: str | None = None) -> PlateSpliceModel:
     dim = xp.shape[1]
     node = np.empty(ext.x.shape[0], dtype=np.int64)  # mesh node -> global node
     node[own] = np.arange(n_fe)
-    node[col] = n_fe + _match(ext.x[col], xp, 1e-6 * dx)
+    ia, ib = match_nodes(ext.x[col], xp, 1e-6 * dx)
+    if ia.size != col.size:
+        raise RuntimeError("splice plate: an FE node of the column x_I has no PD node")
+    node[col] = n_fe + ib
     n_glob = dim * (n_fe + n_pd)
     G = sp.csr_matrix(  # mesh dofs -> global dofs
         (np.ones(dim * node.size), (np.arange(dim * node.size), dofs_of(node, dim))), shape=(dim * node.size, n_glob)

@@ -28,6 +28,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pdfe.solvers.matching import match_occurrences
+
 REPARTITION = "repartition"  #: the capability (and protocol operation) of a solver that can move its interface
 
 
@@ -274,42 +276,10 @@ def interpolate(tr: Transfer, points: np.ndarray, fields=("u", "v", "a")) -> dic
     return {f: np.einsum("pk,pkd->pd", w, np.asarray(getattr(tr, f), dtype=float)[conn[e]]) for f in fields}
 
 
-def _occurrences(x: np.ndarray) -> np.ndarray:
-    """[n, 3] int64: the points x [n, 2] (m) on a 1 nm lattice and which occurrence of that point each is (a node
-    split by a crack is listed twice, its lower copy first, in both solvers and in both partitions)."""
-    k = np.round(x / 1e-9).astype(np.int64)
-    order = np.lexsort((np.arange(k.shape[0]), k[:, 1], k[:, 0]))
-    ks = k[order]
-    start = np.ones(ks.shape[0], dtype=bool)
-    start[1:] = np.any(ks[1:] != ks[:-1], axis=1)
-    first = np.maximum.accumulate(np.where(start, np.arange(ks.shape[0]), 0))
-    occ = np.empty(k.shape[0], dtype=np.int64)
-    occ[order] = np.arange(ks.shape[0]) - first
-    return np.column_stack([k, occ])
-
-
-def match_points(old_x: np.ndarray, new_x: np.ndarray) -> np.ndarray:
-    """For each point of ``new_x`` [n, 2] (m) the index of the same point in ``old_x`` (the same occurrence of a
-    point listed twice), -1 where the old set has none."""
-    a, b = _occurrences(old_x), _occurrences(new_x)
-    ab = np.vstack([a, b])  # one label per distinct row (a lexsort: np.unique(axis=0) is several times slower)
-    order = np.lexsort((ab[:, 2], ab[:, 1], ab[:, 0]))
-    s = ab[order]
-    new = np.ones(s.shape[0], dtype=bool)
-    new[1:] = np.any(s[1:] != s[:-1], axis=1)
-    ids = np.empty(s.shape[0], dtype=np.int64)
-    ids[order] = np.cumsum(new) - 1
-    ia, ib = ids[: a.shape[0]], ids[a.shape[0] :]
-    order = np.argsort(ia)
-    pos = np.clip(np.searchsorted(ia[order], ib), 0, max(ia.size - 1, 0))
-    hit = ia[order][pos] == ib
-    return np.where(hit, order[pos], -1).astype(np.int64)
-
-
 def _map_state(old_x, old_f, new_x, tr: Transfer, fe_from: float) -> dict[str, np.ndarray]:
     """u, v, a (flat) at ``new_x``: the old solver's value at a node it had (x < ``fe_from``), FE's interpolated
     field elsewhere."""
-    idx = match_points(old_x, new_x)
+    idx = match_occurrences(new_x, old_x, 1e-9)  # split nodes' copies by their occurrence
     own = (idx >= 0) & (new_x[:, 0] < fe_from)
     out = {f: np.zeros_like(new_x) for f in ("u", "v", "a")}
     for f in out:

@@ -142,9 +142,11 @@ def test_split_nodes_keep_their_own_copies():
     c = load_case("crack_branching", REDUCED + ["coupling.x_interface_right=0.0"])
     fe, pd = build_solver("fe", c, "schwarz"), build_solver("pd", c, "schwarz")
 
+    from pdfe.solvers.matching import lattice_occurrences
+
     def jump(s):
         """u_y = -1 um below the notch (and on a lower copy), +1 um above (and on an upper copy)."""
-        occ = rp._occurrences(s.x)
+        occ = lattice_occurrences(s.x, 1e-9)
         twice = np.isin(
             occ[:, :2].view([("a", np.int64), ("b", np.int64)]).ravel(),
             occ[occ[:, 2] == 1, :2].copy().view([("a", np.int64), ("b", np.int64)]).ravel(),
@@ -250,13 +252,14 @@ def test_a_case_without_a_band_has_a_fixed_interface():
         rp.offer(fe, c, 0.006)
 
 
-def test_match_points_pairs_each_occurrence_as_a_row_wise_unique_does():
-    """match_points against the same matching by np.unique(axis=0) (its former labelling), on random lattice sets
-    with points listed twice and points the old set lacks."""
-    from pdfe.solvers.plate.repartition import _occurrences, match_points
+def test_match_occurrences_pairs_each_occurrence_as_a_row_wise_unique_does():
+    """solvers.matching.match_occurrences (what a move's state mapping and the recorder's snapshots of a moved band
+    match by) against the same matching by np.unique(axis=0) (its former labelling), on random lattice sets with
+    points listed twice and points the old set lacks."""
+    from pdfe.solvers.matching import lattice_occurrences, match_occurrences
 
     def by_unique(old_x, new_x):
-        a, b = _occurrences(old_x), _occurrences(new_x)
+        a, b = lattice_occurrences(old_x, 1e-9), lattice_occurrences(new_x, 1e-9)
         _, ids = np.unique(np.vstack([a, b]), axis=0, return_inverse=True)
         ia, ib = ids.ravel()[: a.shape[0]], ids.ravel()[a.shape[0] :]
         order = np.argsort(ia)
@@ -267,7 +270,7 @@ def test_match_points_pairs_each_occurrence_as_a_row_wise_unique_does():
     for _ in range(30):
         old = rng.integers(0, 20, size=(int(rng.integers(1, 300)), 2)) * 1e-3
         new = np.vstack([old[rng.integers(0, len(old), 150)], rng.integers(0, 25, size=(40, 2)) * 1e-3])
-        got = match_points(old, new)
+        got = match_occurrences(new, old, 1e-9)
         assert np.array_equal(got, by_unique(old, new))
         hit = got >= 0
         assert np.array_equal(old[got[hit]], new[hit])
