@@ -47,6 +47,31 @@ def damage_front(x: np.ndarray, grown: np.ndarray) -> float:
     return float(x[grown, 0].max()) if np.any(grown) else -math.inf
 
 
+def guarded_front(case, n: int, x, phi, x0, phi0, tol: float, margin: float) -> tuple[float, float]:
+    """At committed step ``n``, the PD side's nodes ``x`` [n, 2] (m) with damage ``phi`` against their start
+    (``x0``, ``phi0``; :func:`grown_damage`): the front of the new damage (m; -inf: none) and the band's right
+    interface (m; inf: PD to the edge). DamageAtInterface when new damage lies within ``margin`` (m) of the left
+    interface (which does not move) or the front reached the right one before a move."""
+    grown = grown_damage(x, phi, x0, phi0, tol)
+    front = damage_front(x, grown)
+    x_left = case.coupling.x_interface
+    if np.any(grown & (x[:, 0] <= x_left + margin)):
+        raise DamageAtInterface(
+            f"damage at t = {n * case.time.dt:.6g} s within schwarz.damage_margin = {margin:.3g} m of the "
+            f"left interface x_I = {x_left} m (which does not move): move coupling.x_interface left",
+            n,
+        )
+    x_right = case.coupling.x_interface_right
+    x_right = math.inf if x_right is None else x_right
+    if math.isfinite(x_right) and front > x_right - margin:
+        raise DamageAtInterface(
+            f"damage at t = {n * case.time.dt:.6g} s at x = {front:.6g} m reached the right interface "
+            f"{x_right} m before a move (schwarz.adapt_every is too long or adapt_threshold too short)",
+            n,
+        )
+    return front, x_right
+
+
 @dataclass
 class AdaptiveRun:
     """What :func:`run_adaptive` returns: the crack tracker, each adaptation, the PD share over time, the final
@@ -128,7 +153,6 @@ def run_adaptive(case, steps: int | None = None, log=None) -> AdaptiveRun:
     res.share.append(pd_share(fe, pd))
     w_fe, w_pd = _maps(fe, pd)
     margin = case.schwarz.damage_margin if case.schwarz.damage_margin is not None else 2.0 * case.delta
-    x_left = case.coupling.x_interface
     n, t0, c0 = 0, time.perf_counter(), time.process_time()
     try:
         while n < n_steps:
@@ -142,23 +166,7 @@ def run_adaptive(case, steps: int | None = None, log=None) -> AdaptiveRun:
                 tracker.sample(n, [pd.fields()])
             if n % rule.every and n != n_steps:
                 continue
-            f = {"x": pd.x, "damage": pd.damage()}
-            grown = grown_damage(f["x"], f["damage"], x0, phi0, tol)
-            front = damage_front(f["x"], grown)
-            if np.any(grown & (f["x"][:, 0] <= x_left + margin)):
-                raise DamageAtInterface(
-                    f"damage at t = {n * case.time.dt:.6g} s within schwarz.damage_margin = {margin:.3g} m of the "
-                    f"left interface x_I = {x_left} m (which does not move): move coupling.x_interface left",
-                    n,
-                )
-            x_right = case.coupling.x_interface_right
-            x_right = math.inf if x_right is None else x_right
-            if math.isfinite(x_right) and front > x_right - margin:
-                raise DamageAtInterface(
-                    f"damage at t = {n * case.time.dt:.6g} s at x = {front:.6g} m reached the right interface "
-                    f"{x_right} m before a move (schwarz.adapt_every is too long or adapt_threshold too short)",
-                    n,
-                )
+            front, x_right = guarded_front(case, n, pd.x, pd.damage(), x0, phi0, tol, margin)
             target = rule.decide(front, x_right)
             if target is None:
                 continue
@@ -280,23 +288,7 @@ class Adapter:
         if n % self.rule.every and n != case.n_steps:
             return False
         f = sw.pd.fields()
-        grown = grown_damage(f["x"], f["damage"], self.x0, self.phi0, self.tol)
-        front = damage_front(f["x"], grown)
-        x_left = case.coupling.x_interface
-        if np.any(grown & (f["x"][:, 0] <= x_left + self.margin)):
-            raise DamageAtInterface(
-                f"damage at t = {n * case.time.dt:.6g} s within schwarz.damage_margin = {self.margin:.3g} m of the "
-                f"left interface x_I = {x_left} m (which does not move): move coupling.x_interface left",
-                n,
-            )
-        x_right = case.coupling.x_interface_right
-        x_right = math.inf if x_right is None else x_right
-        if math.isfinite(x_right) and front > x_right - self.margin:
-            raise DamageAtInterface(
-                f"damage at t = {n * case.time.dt:.6g} s at x = {front:.6g} m reached the right interface "
-                f"{x_right} m before a move (schwarz.adapt_every is too long or adapt_threshold too short)",
-                n,
-            )
+        front, x_right = guarded_front(case, n, f["x"], f["damage"], self.x0, self.phi0, self.tol, self.margin)
         target = self.rule.decide(front, x_right)
         if target is None:
             return False
